@@ -1,0 +1,618 @@
+"""The Dyna learners of one robot agent (SPEC §3-6; seed2 §2, seed1 §2).
+
+:class:`DynaAgent` is Dyna-AC as the papers write it: a world model, two evaluation tables
+``E[leg, row, col]`` (outward, return), a policy ``w[row, col, action]``, Boltzmann choice over the
+executable actions, the TD update for real and hypothetical steps, the symmetric transform at each
+end of a leg (seed1 §2.2), the merge of other agents' policy values (seed1 §2.3) and the escape rule
+on conflicts (seed1 §2.4). :class:`DynaQAgent` is Sutton & Barto's tabular Dyna-Q with
+epsilon-greedy choice, the baseline users compare against.
+
+The agent is driven from outside, one real step at a time, by whoever owns the world (the
+in-process simulator or the agent process talking to central):
+
+    action = agent.decide()          # -1: nothing to do this round (wait)
+    messages = agent.observe(action, outcome, cell, is_goal, ...)   # publish these
+    agent.plan()                     # the hypothetical steps that follow every real step
+
+All randomness comes from the one ``numpy.random.Generator`` handed in, in a fixed order, so the
+same seed gives the same agent in any process. Pure code: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+
+from fleet import kernels
+from fleet.grid import DELTAS, N_ACTIONS, OPPOSITE, Cell, CellState, Outcome, neighbour_table
+from fleet.symmetric import transform_policy
+
+OUTWARD, RETURN = 0, 1
+
+
+class BlockReason(IntEnum):
+    """Why central answered ``blocked`` (SPEC §6)."""
+
+    SAME_TARGET = 0  # two or more robots asked for the same cell: a deadlock
+    SWAP = 1  # two robots face to face asked for each other's cell: a deadlock
+    ROBOT_AHEAD = 2  # another robot stands in the target cell (the onboard sensor sees it)
+
+
+class DiscoveryKind(IntEnum):
+    OBSTACLE = 0
+    GOAL = 1
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """An obstacle or the goal found by a real step (published to the fleet)."""
+
+    cell: Cell
+    kind: DiscoveryKind
+
+
+@dataclass(frozen=True)
+class PolicyValue:
+    """The policy value of a real transition, in the outward frame (see SPEC §5)."""
+
+    cell: Cell
+    action: int
+    value: float
+
+
+Message = Discovery | PolicyValue
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Parameters of one agent's learner. Paper values from seed1 §4 unless said otherwise."""
+
+    learner: str = "dyna-ac"
+    """``dyna-ac`` (the papers) or ``dyna-q`` (Sutton & Barto's tabular baseline)."""
+    alpha: float = 4.0
+    """Policy learning rate (seed1: 4)."""
+    beta: float = 0.1
+    """Evaluation learning rate (seed1: 0.1)."""
+    gamma: float = 0.9
+    """Discount (seed1: 0.9)."""
+    planning: int = 100
+    """Hypothetical steps after every real step (seed1: 100, seed2: 50)."""
+    symmetric: bool = True
+    """Walk back to the start learning (seed1 §2.2); off: put back on the start after a leg."""
+    merge: str = "mirrored"
+    """``mirrored``: exchange policy values in the outward frame (SPEC §5); ``literal``: as is."""
+    share_free: bool = False
+    """Record both cells of a received transition as FREE in the receiver's world model."""
+    actor: str = "bounded"
+    """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in
+    ``[-w_max, w_max]`` so every executable action keeps a probability of at least
+    ``exp(-2 w_max) / 4`` (see :func:`min_action_probability`)."""
+    w_max: float = 5.0
+    """Bound on policy values with ``actor='bounded'``."""
+    escape: str = "retreat"
+    """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower
+    priority yields and retreats on a non-backtracking random walk for a random number of steps
+    drawn from a window that doubles with every repeated conflict (binary exponential backoff)."""
+    backoff_max_exp: int = 6
+    """The retreat window is at most ``2**backoff_max_exp`` steps."""
+    epsilon: float = 0.1
+    """Dyna-Q exploration rate."""
+    q_alpha: float = 0.5
+    """Dyna-Q step size."""
+
+    def __post_init__(self) -> None:
+        if self.learner not in ("dyna-ac", "dyna-q"):
+            raise ValueError(f"learner must be 'dyna-ac' or 'dyna-q', got {self.learner!r}")
+        if self.merge not in ("mirrored", "literal"):
+            raise ValueError(f"merge must be 'mirrored' or 'literal', got {self.merge!r}")
+        if self.actor not in ("paper", "bounded"):
+            raise ValueError(f"actor must be 'paper' or 'bounded', got {self.actor!r}")
+        if self.escape not in ("paper", "retreat"):
+            raise ValueError(f"escape must be 'paper' or 'retreat', got {self.escape!r}")
+        for name in ("alpha", "beta", "q_alpha", "w_max"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
+        if not 0 <= self.planning <= 1_000_000:
+            raise ValueError(f"planning must be in 0..1000000, got {self.planning}")
+        if not 0 <= self.backoff_max_exp <= 16:
+            raise ValueError(f"backoff_max_exp must be in 0..16, got {self.backoff_max_exp}")
+
+    def with_(self, **changes: Any) -> LearnerConfig:
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+#: ``paper``: the algorithm exactly as the papers write it. ``default``: dynafleet's measured
+#: improvements (README, "What the paper algorithm gets wrong").
+PRESETS: dict[str, LearnerConfig] = {
+    "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False),
+    "default": LearnerConfig(),
+}
+
+
+def min_action_probability(w_max: float) -> float:
+    """Lower bound of any executable action's Boltzmann probability with ``|w| <= w_max``."""
+    return float(np.exp(-2.0 * w_max) / N_ACTIONS)
+
+
+@dataclass
+class LegStats:
+    """Counters of one leg (one trial of seed2; half a trial of seed1)."""
+
+    leg: int
+    direction: int
+    steps: int = 0
+    decisions: int = 0
+    obstacle_hits: int = 0
+    escapes: int = 0
+    deadlocks: int = 0
+    robot_blocks: int = 0
+    waits: int = 0
+    planning_updates: int = 0
+    values_merged: int = 0
+    messages_sent: int = 0
+    messages_lost: int = 0
+    finished: bool = False
+    visits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+class _AgentBase:
+    """World model, legs, escape rule and bookkeeping shared by both learners."""
+
+    def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
+                 config: LearnerConfig, rng: np.random.Generator) -> None:
+        rows, cols = shape
+        if rows < 1 or cols < 1:
+            raise ValueError(f"grid shape must be positive, got {shape}")
+        if not (0 <= start[0] < rows and 0 <= start[1] < cols):
+            raise ValueError(f"start {start} is outside the {rows}x{cols} grid")
+        self.agent_id = agent_id
+        self.rows, self.cols = rows, cols
+        self.n_cells = rows * cols
+        self.config = config
+        self.rng = rng
+        self.nbr = neighbour_table(rows, cols)
+        self.model = np.zeros(self.n_cells, dtype=np.int8)
+        self.goal = -1
+        self.start = self._flat(start)
+        self.free_cells = np.zeros(self.n_cells, dtype=np.int64)
+        self.slot = np.full(self.n_cells, -1, dtype=np.int64)
+        self.n_free = 0
+        self._mark_free(self.start)
+        self.pos = self.start
+        self.direction = OUTWARD
+        self.legs_done = 0
+        self.leg = self._new_leg()
+        self.completed: list[LegStats] = []
+        # Escape state (SPEC §6).
+        self._escape_left = 0
+        self._escape_blocked = -1
+        self._escape_last = -1
+        self._conflicts = 0
+        self._escape_pending = False
+        self.first_goal_snapshot: dict[str, np.ndarray] | None = None
+
+    # -- geometry -------------------------------------------------------------------------------
+    def _flat(self, cell: Cell) -> int:
+        return int(cell[0]) * self.cols + int(cell[1])
+
+    def cell_of(self, flat: int) -> Cell:
+        return (flat // self.cols, flat % self.cols)
+
+    @property
+    def position(self) -> Cell:
+        return self.cell_of(self.pos)
+
+    @property
+    def target(self) -> int:
+        """Flat index of the rewarded cell of this leg (-1 while the goal is unknown)."""
+        return self.goal if self.direction == OUTWARD else self.start
+
+    @property
+    def goal_cell(self) -> Cell | None:
+        return None if self.goal < 0 else self.cell_of(self.goal)
+
+    def _new_leg(self) -> LegStats:
+        return LegStats(leg=self.legs_done, direction=self.direction,
+                        visits=np.zeros(self.n_cells, dtype=np.int64))
+
+    # -- world model ----------------------------------------------------------------------------
+    def _mark_free(self, flat: int) -> bool:
+        if self.model[flat] == CellState.FREE:
+            return False
+        if self.model[flat] == CellState.OCCUPIED:
+            return False  # keep what this agent saw itself; a free report never erases it
+        self.model[flat] = CellState.FREE
+        self.slot[flat] = self.n_free
+        self.free_cells[self.n_free] = flat
+        self.n_free += 1
+        return True
+
+    def _mark_occupied(self, flat: int) -> bool:
+        if self.model[flat] != CellState.UNKNOWN:
+            return False
+        self.model[flat] = CellState.OCCUPIED
+        return True
+
+    def _set_goal(self, flat: int) -> bool:
+        if self.goal == flat:
+            return False
+        if self.model[flat] == CellState.OCCUPIED:
+            return False
+        self.goal = flat
+        self._mark_free(flat)
+        return True
+
+    def world_model(self) -> np.ndarray:
+        """``[rows, cols]`` of 0 unknown, 1 free, 2 obstacle."""
+        return self.model.reshape(self.rows, self.cols).copy()
+
+    def executable(self, flat: int | None = None) -> list[int]:
+        x = self.pos if flat is None else flat
+        return [a for a in range(N_ACTIONS)
+                if self.nbr[x, a] >= 0 and self.model[self.nbr[x, a]] != CellState.OCCUPIED]
+
+    # -- cooperation inputs (SPEC §5) -----------------------------------------------------------
+    def receive_discovery(self, cell: Cell, kind: DiscoveryKind) -> bool:
+        """Record another agent's obstacle or goal; True if it was news."""
+        flat = self._checked_flat(cell)
+        if kind == DiscoveryKind.GOAL:
+            return self._set_goal(flat)
+        return self._mark_occupied(flat)
+
+    def _checked_flat(self, cell: Cell) -> int:
+        r, c = int(cell[0]), int(cell[1])
+        if not (0 <= r < self.rows and 0 <= c < self.cols):
+            raise ValueError(f"cell {cell} is outside the {self.rows}x{self.cols} grid")
+        return r * self.cols + c
+
+    # -- escape rule (SPEC §6) ------------------------------------------------------------------
+    def _escape_action(self) -> int:
+        cand = [a for a in self.executable() if a != self._escape_blocked]
+        if self.config.escape == "retreat" and self._escape_last >= 0 and len(cand) > 1:
+            back = int(OPPOSITE[self._escape_last])
+            if back in cand:
+                cand.remove(back)
+        if not cand:
+            return -1
+        return cand[int(self.rng.random() * len(cand)) % len(cand)]
+
+    def _on_blocked(self, action: int, reason: BlockReason, must_yield: bool) -> None:
+        if reason in (BlockReason.SAME_TARGET, BlockReason.SWAP):
+            self.leg.deadlocks += 1
+        else:
+            self.leg.robot_blocks += 1
+        if self.config.escape == "paper":
+            self._escape_left = 1
+            self._escape_blocked = action
+            self._escape_last = -1
+            return
+        if not must_yield:
+            return  # the robot with priority keeps to its policy; the other one makes way
+        self._conflicts += 1
+        window = 2 ** min(self._conflicts, self.config.backoff_max_exp)
+        self._escape_left = 1 + int(self.rng.random() * window) % window
+        self._escape_blocked = action
+        self._escape_last = -1
+
+    @property
+    def escaping(self) -> bool:
+        return self._escape_left > 0
+
+    # -- the step loop --------------------------------------------------------------------------
+    def decide(self) -> int:
+        """The action of the next real step, or -1 to wait this round."""
+        self.leg.decisions += 1
+        if self._escape_left > 0:
+            a = self._escape_action()
+            self._escape_pending = True
+            if a < 0:
+                self._escape_left -= 1
+                self.leg.waits += 1
+                return -1
+            return a
+        self._escape_pending = False
+        a = self._policy_action()
+        if a < 0:
+            self.leg.waits += 1
+        return a
+
+    def _policy_action(self) -> int:
+        raise NotImplementedError
+
+    def observe(self, action: int, outcome: Outcome, cell: Cell | None = None,
+                is_goal: bool = False, reason: BlockReason = BlockReason.ROBOT_AHEAD,
+                must_yield: bool = True) -> list[Message]:
+        """Apply the world's answer to the real step ``action``; returns messages to publish.
+
+        ``cell`` is the cell the robot is in after a ``moved`` (central's measurement); ``is_goal``
+        whether that cell is the goal.
+        """
+        if not 0 <= action < N_ACTIONS:
+            raise ValueError(f"action must be in 0..3, got {action}")
+        escaping = self._escape_pending
+        out: list[Message] = []
+        x = self.pos
+        y = int(self.nbr[x, action])
+        if outcome == Outcome.OBSTACLE:
+            self.leg.obstacle_hits += 1
+            if escaping:
+                self._escape_left -= 1
+                self._escape_blocked = action
+            if y >= 0 and self._mark_occupied(y):
+                out.append(Discovery(self.cell_of(y), DiscoveryKind.OBSTACLE))
+            return out
+        if outcome == Outcome.BLOCKED:
+            if escaping:
+                self._escape_left -= 1
+            self._on_blocked(action, reason, must_yield)
+            return out
+        if outcome != Outcome.MOVED:
+            raise ValueError(f"unknown outcome {outcome!r}")
+        if cell is not None:
+            reported = self._checked_flat(cell)
+            if reported != y:
+                # Central measured another cell than the neighbour asked for: trust the camera,
+                # relocate, and learn nothing from this transition.
+                self._mark_free(reported)
+                self.pos = reported
+                return out
+        if y < 0:
+            raise ValueError(f"action {action} leads off the grid from {self.position}")
+        self._mark_free(y)
+        if is_goal and self._set_goal(y):
+            out.append(Discovery(self.cell_of(y), DiscoveryKind.GOAL))
+        self.leg.steps += 1
+        self.leg.visits[y] += 1
+        if escaping:
+            self.leg.escapes += 1
+            self._escape_left -= 1
+            self._escape_blocked = -1
+            self._escape_last = action
+        else:
+            self._conflicts = 0
+            msg = self._learn(x, action, y)
+            if msg is not None:
+                out.append(msg)
+        self.pos = y
+        if y == self.target:
+            self._finish_leg()
+        return out
+
+    def _learn(self, x: int, a: int, y: int) -> PolicyValue | None:
+        raise NotImplementedError
+
+    def _finish_leg(self) -> None:
+        if self.direction == OUTWARD and self.first_goal_snapshot is None:
+            self.first_goal_snapshot = {"model": self.world_model(), "w": self.policy().copy(),
+                                        "E": self.evaluation().copy()}
+        self.leg.finished = True
+        self.completed.append(self.leg)
+        self.legs_done += 1
+        self._escape_left = 0
+        self._conflicts = 0
+        if self.config.symmetric:
+            self._turn_around()
+            self.direction = RETURN if self.direction == OUTWARD else OUTWARD
+        else:
+            self.pos = self.start  # put back on the start by hand, as seed2 did
+        self.leg = self._new_leg()
+
+    def _turn_around(self) -> None:
+        pass
+
+    def plan(self) -> int:
+        raise NotImplementedError
+
+    def policy(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def evaluation(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def receive_value(self, cell: Cell, action: int, value: float) -> bool:
+        raise NotImplementedError
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    _STATE_ARRAYS: tuple[str, ...] = ("model", "free_cells", "slot")
+    _STATE_SCALARS: tuple[str, ...] = ("goal", "start", "n_free", "pos", "direction", "legs_done",
+                                       "_escape_left", "_escape_blocked", "_escape_last",
+                                       "_conflicts")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where this agent is (tables, model, rng)."""
+        state: dict[str, Any] = {k: getattr(self, k).copy() for k in self._STATE_ARRAYS}
+        state.update({k: int(getattr(self, k)) for k in self._STATE_SCALARS})
+        state["rng"] = self.rng.bit_generator.state
+        state["leg"] = _leg_to_dict(self.leg)
+        state["completed"] = [_leg_to_dict(s) for s in self.completed]
+        state["shape"] = [self.rows, self.cols]
+        state["agent_id"] = self.agent_id
+        state["config"] = self.config.to_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if list(state["shape"]) != [self.rows, self.cols]:
+            raise ValueError(f"checkpoint is for a {state['shape']} grid, not "
+                             f"{self.rows}x{self.cols}")
+        for k in self._STATE_ARRAYS:
+            getattr(self, k)[...] = np.asarray(state[k])
+        for k in self._STATE_SCALARS:
+            setattr(self, k, int(state[k]))
+        self.rng.bit_generator.state = state["rng"]
+        self.leg = _leg_from_dict(state["leg"])
+        self.completed = [_leg_from_dict(d) for d in state["completed"]]
+
+
+def _leg_to_dict(s: LegStats) -> dict[str, Any]:
+    d = {f.name: getattr(s, f.name) for f in fields(s)}
+    d["visits"] = s.visits.copy()
+    return d
+
+
+def _leg_from_dict(d: dict[str, Any]) -> LegStats:
+    d = dict(d)
+    d["visits"] = np.asarray(d["visits"], dtype=np.int64).copy()
+    return LegStats(**d)
+
+
+class DynaAgent(_AgentBase):
+    """Dyna-AC with symmetric and cooperative learning (seed2 §2, seed1 §2)."""
+
+    def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
+                 config: LearnerConfig, rng: np.random.Generator) -> None:
+        super().__init__(agent_id, shape, start, config, rng)
+        self.E = np.zeros((2, self.n_cells))
+        self.w = np.zeros((self.n_cells, N_ACTIONS))
+        self._actor = kernels.ACTOR_PAPER if config.actor == "paper" else kernels.ACTOR_BOUNDED
+
+    _STATE_ARRAYS = _AgentBase._STATE_ARRAYS + ("E", "w")
+
+    def _policy_action(self) -> int:
+        return int(kernels.boltzmann_choice(self.w[self.pos], self.nbr[self.pos], self.model,
+                                            self.rng.random()))
+
+    def _learn(self, x: int, a: int, y: int) -> PolicyValue | None:
+        c = self.config
+        kernels.td_update(self.E[self.direction], self.w, x, a, y, self.target, c.alpha, c.beta,
+                          c.gamma, self._actor, c.w_max)
+        value = float(self.w[x, a])
+        if c.merge == "mirrored" and self.direction == RETURN:
+            return PolicyValue(self.cell_of(y), int(OPPOSITE[a]), value)
+        return PolicyValue(self.cell_of(x), a, value)
+
+    def plan(self) -> int:
+        c = self.config
+        if c.planning == 0:
+            return 0
+        u = self.rng.random((c.planning, 2))
+        target = self.target
+        slot = int(self.slot[target]) if target >= 0 else -1
+        n = int(kernels.hypothetical_steps(self.E[self.direction], self.w, self.model, self.nbr,
+                                           self.free_cells, self.n_free, target, slot, c.alpha,
+                                           c.beta, c.gamma, self._actor, c.w_max, u))
+        self.leg.planning_updates += n
+        return n
+
+    def _turn_around(self) -> None:
+        occupied = (self.model == CellState.OCCUPIED).reshape(self.rows, self.cols)
+        self.w[...] = transform_policy(self.policy(), occupied).reshape(self.n_cells, N_ACTIONS)
+
+    def receive_value(self, cell: Cell, action: int, value: float) -> bool:
+        """Merge another agent's outward-frame policy value: ``w = (w + value) / 2``."""
+        if not 0 <= int(action) < N_ACTIONS:
+            raise ValueError(f"action must be in 0..3, got {action}")
+        if not np.isfinite(value):
+            raise ValueError(f"policy value must be finite, got {value}")
+        x = self._checked_flat(cell)
+        a = int(action)
+        y = int(self.nbr[x, a])
+        if y < 0:
+            raise ValueError(f"action {a} leads off the grid from {cell}")
+        if self.config.share_free:
+            self._mark_free(x)
+            self._mark_free(y)
+        if self.config.merge == "mirrored" and self.direction == RETURN:
+            x, a = y, int(OPPOSITE[a])
+        v = (self.w[x, a] + float(value)) / 2.0
+        if self._actor == kernels.ACTOR_BOUNDED:
+            v = float(np.clip(v, -self.config.w_max, self.config.w_max))
+        self.w[x, a] = v
+        self.leg.values_merged += 1
+        return True
+
+    def policy(self) -> np.ndarray:
+        """``w[row, col, action]`` (a view)."""
+        return self.w.reshape(self.rows, self.cols, N_ACTIONS)
+
+    def evaluation(self) -> np.ndarray:
+        """``E[leg, row, col]`` (a view)."""
+        return self.E.reshape(2, self.rows, self.cols)
+
+
+class DynaQAgent(_AgentBase):
+    """Tabular Dyna-Q (Sutton & Barto 2018, §8.2): epsilon-greedy, one Q table per leg direction.
+
+    Cooperation shares discoveries only (Q values are not merged); symmetric learning switches to
+    the second table on the way back (there is no policy map to transform).
+    """
+
+    def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
+                 config: LearnerConfig, rng: np.random.Generator) -> None:
+        super().__init__(agent_id, shape, start, config, rng)
+        self.Q = np.zeros((2, self.n_cells, N_ACTIONS))
+        self.next_cell = np.full((self.n_cells, N_ACTIONS), -1, dtype=np.int64)
+        self.pairs = np.zeros(self.n_cells * N_ACTIONS, dtype=np.int64)
+        self.n_pairs = 0
+
+    _STATE_ARRAYS = _AgentBase._STATE_ARRAYS + ("Q", "next_cell", "pairs")
+    _STATE_SCALARS = _AgentBase._STATE_SCALARS + ("n_pairs",)
+
+    def _policy_action(self) -> int:
+        acts = self.executable()
+        if not acts:
+            return -1
+        explore = self.rng.random() < self.config.epsilon
+        u = self.rng.random()
+        if not explore:
+            q = self.Q[self.direction, self.pos, acts]
+            acts = [a for a, v in zip(acts, q, strict=True) if v == q.max()]
+        return acts[int(u * len(acts)) % len(acts)]
+
+    def _learn(self, x: int, a: int, y: int) -> PolicyValue | None:
+        if self.next_cell[x, a] < 0:
+            self.pairs[self.n_pairs] = x * N_ACTIONS + a
+            self.n_pairs += 1
+        self.next_cell[x, a] = y
+        q = self.Q[self.direction]
+        tgt = 1.0 if y == self.target else self.config.gamma * q[y].max()
+        q[x, a] += self.config.q_alpha * (tgt - q[x, a])
+        return None
+
+    def plan(self) -> int:
+        c = self.config
+        if c.planning == 0:
+            return 0
+        u = self.rng.random(c.planning)
+        n = int(kernels.q_planning_steps(self.Q[self.direction], self.pairs, self.n_pairs,
+                                         self.next_cell, self.target, c.q_alpha, c.gamma, u))
+        self.leg.planning_updates += n
+        return n
+
+    def receive_value(self, cell: Cell, action: int, value: float) -> bool:
+        return False
+
+    def policy(self) -> np.ndarray:
+        return self.Q[self.direction].reshape(self.rows, self.cols, N_ACTIONS)
+
+    def evaluation(self) -> np.ndarray:
+        return self.Q.max(axis=2).reshape(2, self.rows, self.cols)
+
+
+def make_agent(agent_id: int, shape: tuple[int, int], start: Cell, config: LearnerConfig,
+               rng: np.random.Generator) -> DynaAgent | DynaQAgent:
+    if config.learner == "dyna-q":
+        return DynaQAgent(agent_id, shape, start, config, rng)
+    return DynaAgent(agent_id, shape, start, config, rng)
+
+
+def agent_rng(seed: int, run: int, agent: int) -> np.random.Generator:
+    """The agent's generator: the same ``(seed, run, agent)`` gives the same stream anywhere."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(run, agent)))
+
+
+__all__ = [
+    "DELTAS", "OUTWARD", "RETURN", "BlockReason", "Discovery", "DiscoveryKind", "DynaAgent",
+    "DynaQAgent", "LearnerConfig", "LegStats", "Message", "PRESETS", "PolicyValue", "agent_rng",
+    "make_agent", "min_action_probability",
+]

@@ -1,0 +1,1 @@
+"""dynafleet simworld: the pybullet world with its overhead camera (SPEC §7)."""

@@ -1,0 +1,485 @@
+"""The physical world: a pybullet floor maze, differential-drive robots and an overhead camera.
+
+Implements the simulated setup of SPEC §7 (seed1 §3.1-3.2, Figure 3): a floor of square cells with
+black cells as obstacles, a goal marker, fiducial discs at surveyed ground points, N small
+differential-drive robots (two velocity-driven wheels and two frictionless casters, a colored top
+plate and a white heading cue) and one camera at an elevated, oblique position whose image covers
+the whole floor. The ground frame is the one of :mod:`simworld.geometry`.
+
+pybullet runs in DIRECT mode, one client per :class:`World`, so several worlds can coexist in one
+process. Nothing here knows about transport; the zenoh process wraps this class.
+
+Measured pitfalls that shape the code (see ``SIM_NOTES.md``): base inertial origin at ``0 0 0``,
+``URDF_USE_IMPLICIT_CYLINDER``, casters raised 1 mm with zero friction, column-major pybullet
+matrices, flat meshes for the plate and the cue (TinyRenderer smooths cylinder caps), no shadows.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from fleet.maze import Maze
+from simworld.camera_model import CameraModel
+from simworld.geometry import (
+    FIDUCIAL_RADIUS_CELLS,
+    SURROUND_CELLS,
+    Cell,
+    GridFrame,
+    fiducial_layout,
+)
+
+PHYSICS_DT_S = 1.0 / 240.0
+GRAVITY_M_S2 = 9.81
+
+ROBOT_RADIUS_M = 0.05
+ROBOT_DIAMETER_M = 2.0 * ROBOT_RADIUS_M
+WHEEL_RADIUS_M = 0.025
+WHEEL_SPACING_M = 0.09
+WHEEL_WIDTH_M = 0.01
+#: Height of the colored top plate above the floor (what the camera tracks).
+PLATE_HEIGHT_M = 0.0545
+#: The heading cue lies this far above the plate.
+CUE_LIFT_M = 0.001
+CASTER_RADIUS_M = 0.008
+CASTER_LIFT_M = 0.001
+BASE_MASS_KG = 0.4
+WHEEL_MASS_KG = 0.03
+WHEEL_MAX_TORQUE_N_M = 0.3
+MAX_WHEEL_SPEED_RAD_S = 20.0
+DEFAULT_WATCHDOG_S = 0.5
+
+MAX_ROBOTS = 16
+#: Palette order: bit-reversed hue indices, so the first n colors are as far apart as possible.
+_HUE_ORDER = (0, 8, 4, 12, 2, 10, 6, 14, 1, 9, 5, 13, 3, 11, 7, 15)
+
+FLOOR_RGB = (0.95, 0.95, 0.95)
+OBSTACLE_RGB = (0.05, 0.05, 0.05)
+SURROUND_RGB = (0.22, 0.22, 0.24)
+FIDUCIAL_RGB = (1.0, 1.0, 1.0)
+#: Pastel goal marker: saturation well below the robots' plates, well above white floor.
+GOAL_HSV = (0.75, 0.45, 0.95)
+CHASSIS_RGB = (0.72, 0.72, 0.72)
+CUE_RGB = (1.0, 1.0, 1.0)
+
+
+def robot_hue_deg(k: int) -> float:
+    """Nominal hue (degrees, 0-360) of robot ``k``'s top plate."""
+    if not 0 <= k < MAX_ROBOTS:
+        raise ValueError(f"robot index must be in 0..{MAX_ROBOTS - 1}, got {k}")
+    return _HUE_ORDER[k] * 360.0 / MAX_ROBOTS
+
+
+def robot_rgb(k: int) -> tuple[float, float, float]:
+    """Top-plate color of robot ``k`` as RGB in ``[0, 1]`` (full saturation and value)."""
+    r, g, b = colorsys.hsv_to_rgb(robot_hue_deg(k) / 360.0, 1.0, 1.0)
+    return (r, g, b)
+
+
+def goal_rgb() -> tuple[float, float, float]:
+    r, g, b = colorsys.hsv_to_rgb(*GOAL_HSV)
+    return (r, g, b)
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """The camera as built: pose, lens and image size (ground frame, metres, degrees)."""
+
+    eye_m: tuple[float, float, float]
+    target_m: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_y_deg: float
+    width_px: int
+    height_px: int
+    near_m: float
+    far_m: float
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """Pinhole matrix ``K`` (pixels; image row 0 at the top), square pixels."""
+        f = 0.5 * self.height_px / math.tan(math.radians(self.fov_y_deg) / 2.0)
+        return np.array([[f, 0.0, self.width_px / 2.0],
+                         [0.0, f, self.height_px / 2.0],
+                         [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------------------------
+# Mesh and URDF writing
+
+
+def _write_obj(path: Path, vertices: list[tuple[float, float, float]],
+               faces: list[tuple[int, ...]]) -> None:
+    """A flat, upward-facing OBJ mesh (faces counter-clockwise seen from above, 0-based)."""
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    lines.append("vn 0 0 1")
+    for f in faces:
+        lines.append("f " + " ".join(f"{i + 1}//1" for i in f))
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _quads_obj(path: Path, rects: list[tuple[float, float, float, float]], z_m: float) -> None:
+    """Axis-aligned rectangles ``(x0, y0, x1, y1)`` at height ``z_m`` as one mesh."""
+    verts: list[tuple[float, float, float]] = []
+    faces: list[tuple[int, ...]] = []
+    for x0, y0, x1, y1 in rects:
+        i = len(verts)
+        verts += [(x0, y0, z_m), (x1, y0, z_m), (x1, y1, z_m), (x0, y1, z_m)]
+        faces += [(i, i + 1, i + 2), (i, i + 2, i + 3)]
+    _write_obj(path, verts, faces)
+
+
+def _discs_obj(path: Path, centers: np.ndarray, radius_m: float, z_m: float,
+               segments: int = 32) -> None:
+    verts: list[tuple[float, float, float]] = []
+    faces: list[tuple[int, ...]] = []
+    for cx, cy in centers:
+        i0 = len(verts)
+        verts.append((float(cx), float(cy), z_m))
+        for s in range(segments):
+            a = 2.0 * math.pi * s / segments
+            verts.append((float(cx) + radius_m * math.cos(a), float(cy) + radius_m * math.sin(a),
+                          z_m))
+        for s in range(segments):
+            faces.append((i0, i0 + 1 + s, i0 + 1 + (s + 1) % segments))
+    _write_obj(path, verts, faces)
+
+
+def _robot_urdf(name: str, plate_rgb: tuple[float, float, float], plate_obj: Path,
+                cue_obj: Path) -> str:
+    """URDF of one robot. Base frame = axle midpoint, x forward, y left (to the left wheel)."""
+    r, s = WHEEL_RADIUS_M, WHEEL_SPACING_M / 2.0
+    chassis_bottom = 0.006 - r  # relative to the axle
+    chassis_top = PLATE_HEIGHT_M - 0.0025 - r
+    chassis_len = chassis_top - chassis_bottom
+    chassis_z = (chassis_top + chassis_bottom) / 2.0
+    caster_z = -r + CASTER_LIFT_M + CASTER_RADIUS_M
+    caster_x = ROBOT_RADIUS_M - CASTER_RADIUS_M - 0.004
+    plate_z = PLATE_HEIGHT_M - r
+    rgba = f"{plate_rgb[0]:.4f} {plate_rgb[1]:.4f} {plate_rgb[2]:.4f} 1"
+    grey = f"{CHASSIS_RGB[0]} {CHASSIS_RGB[1]} {CHASSIS_RGB[2]} 1"
+    ib = BASE_MASS_KG * (3 * ROBOT_RADIUS_M**2 + chassis_len**2) / 12.0
+    izb = BASE_MASS_KG * ROBOT_RADIUS_M**2 / 2.0
+    iw = WHEEL_MASS_KG * r**2 / 2.0
+    iwx = WHEEL_MASS_KG * (3 * r**2 + WHEEL_WIDTH_M**2) / 12.0
+
+    def wheel(side: str, y: float) -> str:
+        return f"""
+  <link name="{side}_wheel">
+    <inertial><origin xyz="0 0 0"/><mass value="{WHEEL_MASS_KG}"/>
+      <inertia ixx="{iwx}" iyy="{iw}" izz="{iwx}" ixy="0" ixz="0" iyz="0"/></inertial>
+    <visual><origin xyz="0 0 0" rpy="1.5707963 0 0"/>
+      <geometry><cylinder radius="{r}" length="{WHEEL_WIDTH_M}"/></geometry>
+      <material name="black"><color rgba="0.05 0.05 0.05 1"/></material></visual>
+    <collision><origin xyz="0 0 0" rpy="1.5707963 0 0"/>
+      <geometry><cylinder radius="{r}" length="{WHEEL_WIDTH_M}"/></geometry></collision>
+  </link>
+  <joint name="{side}_wheel_joint" type="continuous">
+    <parent link="base"/><child link="{side}_wheel"/>
+    <origin xyz="0 {y} 0"/><axis xyz="0 1 0"/>
+  </joint>"""
+
+    return f"""<?xml version="1.0"?>
+<robot name="{name}">
+  <link name="base">
+    <inertial><origin xyz="0 0 0"/><mass value="{BASE_MASS_KG}"/>
+      <inertia ixx="{ib}" iyy="{ib}" izz="{izb}" ixy="0" ixz="0" iyz="0"/></inertial>
+    <visual><origin xyz="0 0 {chassis_z}"/>
+      <geometry><cylinder radius="{ROBOT_RADIUS_M - 0.001}" length="{chassis_len}"/></geometry>
+      <material name="grey"><color rgba="{grey}"/></material></visual>
+    <visual><origin xyz="0 0 {plate_z}"/>
+      <geometry><mesh filename="{plate_obj}"/></geometry>
+      <material name="plate"><color rgba="{rgba}"/></material></visual>
+    <visual><origin xyz="0 0 {plate_z + CUE_LIFT_M}"/>
+      <geometry><mesh filename="{cue_obj}"/></geometry>
+      <material name="cue"><color rgba="{CUE_RGB[0]} {CUE_RGB[1]} {CUE_RGB[2]} 1"/></material>
+    </visual>
+    <collision><origin xyz="0 0 {chassis_z}"/>
+      <geometry><cylinder radius="{ROBOT_RADIUS_M}" length="{chassis_len}"/></geometry></collision>
+    <collision><origin xyz="{caster_x} 0 {caster_z}"/>
+      <geometry><sphere radius="{CASTER_RADIUS_M}"/></geometry></collision>
+    <collision><origin xyz="{-caster_x} 0 {caster_z}"/>
+      <geometry><sphere radius="{CASTER_RADIUS_M}"/></geometry></collision>
+  </link>{wheel("left", s)}{wheel("right", -s)}
+</robot>
+"""
+
+
+# --------------------------------------------------------------------------------------------
+
+
+class World:
+    """A pybullet world built from a maze, with N robots and one overhead oblique camera.
+
+    Robots start at the maze's start cells (``maze.starts[k]``, then further free cells in
+    reading order when there are more robots than starts), facing ``yaw0_rad``.
+    """
+
+    def __init__(self, maze: Maze, n_robots: int, cell_size_m: float = 0.25,
+                 image_size: tuple[int, int] = (320, 240), seed: int = 0,
+                 camera_model: CameraModel | None = None, watchdog_s: float = DEFAULT_WATCHDOG_S,
+                 yaw0_rad: float = 0.0, camera_elevation_deg: float = 62.0,
+                 start_cells: list[Cell] | None = None) -> None:
+        if not 1 <= n_robots <= MAX_ROBOTS:
+            raise ValueError(f"n_robots must be in 1..{MAX_ROBOTS}, got {n_robots}")
+        width_px, height_px = image_size
+        if width_px < 16 or height_px < 16:
+            raise ValueError(f"image_size must be at least 16x16, got {image_size}")
+        if not watchdog_s > 0.0:
+            raise ValueError(f"watchdog_s must be positive, got {watchdog_s}")
+        self.maze = maze
+        self.frame = GridFrame(maze.rows, maze.cols, cell_size_m)
+        self.n_robots = n_robots
+        self.image_size = (int(width_px), int(height_px))
+        self.rng = np.random.default_rng(seed)
+        self.camera_model = camera_model
+        self.watchdog_s = float(watchdog_s)
+        self._sim_steps = 0
+        self._tmp = tempfile.TemporaryDirectory(prefix="dynafleet-simworld-")
+        self._dir = Path(self._tmp.name)
+        self._client = p.connect(p.DIRECT)
+        self._closed = False
+        cid = self._client
+        p.setGravity(0, 0, -GRAVITY_M_S2, physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=PHYSICS_DT_S, numSolverIterations=10,
+                                    physicsClientId=cid)
+        self._fiducials = fiducial_layout(self.frame)
+        self._build_floor()
+        cells = list(start_cells) if start_cells is not None else self._default_starts()
+        if len(cells) < n_robots:
+            raise ValueError(f"need {n_robots} start cells, got {len(cells)}")
+        self._robots: list[int] = []
+        self._wheel_cmd = np.zeros((n_robots, 2))
+        self._last_cmd_s = np.full(n_robots, -math.inf)
+        self._build_robots(cells[:n_robots], yaw0_rad)
+        self.camera = self._make_camera(camera_elevation_deg)
+        self._view = p.computeViewMatrix(self.camera.eye_m, self.camera.target_m, self.camera.up,
+                                         physicsClientId=cid)
+        self._proj = p.computeProjectionMatrixFOV(self.camera.fov_y_deg,
+                                                  width_px / height_px, self.camera.near_m,
+                                                  self.camera.far_m, physicsClientId=cid)
+
+    # ---------------------------------------------------------------- construction
+
+    def _default_starts(self) -> list[Cell]:
+        cells = list(self.maze.starts)
+        for r in range(self.maze.rows):
+            for c in range(self.maze.cols):
+                cell = (r, c)
+                if not self.maze.obstacles[r, c] and cell not in cells and cell != self.maze.goal:
+                    cells.append(cell)
+        return cells
+
+    def _visual_body(self, obj: Path, rgb: tuple[float, float, float]) -> int:
+        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(obj), rgbaColor=[*rgb, 1.0],
+                                  physicsClientId=self._client)
+        return int(p.createMultiBody(baseMass=0, baseVisualShapeIndex=vis,
+                                     physicsClientId=self._client))
+
+    def _build_floor(self) -> None:
+        cid, fr, d = self._client, self.frame, self._dir
+        cs = fr.cell_size_m
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
+        self._plane = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=plane,
+                                        physicsClientId=cid)
+        p.changeDynamics(self._plane, -1, lateralFriction=1.0, physicsClientId=cid)
+        m = SURROUND_CELLS * cs
+        _quads_obj(d / "surround.obj", [(-m, -m, fr.width_m + m, fr.height_m + m)], 0.0)
+        self._visual_body(d / "surround.obj", SURROUND_RGB)
+        _quads_obj(d / "floor.obj", [(0.0, 0.0, fr.width_m, fr.height_m)], 0.0005)
+        self._visual_body(d / "floor.obj", FLOOR_RGB)
+        black = []
+        for r in range(fr.rows):
+            for c in range(fr.cols):
+                if self.maze.obstacles[r, c]:
+                    x, y = fr.cell_center((r, c))
+                    black.append((x - cs / 2, y - cs / 2, x + cs / 2, y + cs / 2))
+        if black:
+            _quads_obj(d / "obstacles.obj", black, 0.001)
+            self._visual_body(d / "obstacles.obj", OBSTACLE_RGB)
+        gx, gy = fr.cell_center(self.maze.goal)
+        inset = 0.04 * cs
+        _quads_obj(d / "goal.obj", [(gx - cs / 2 + inset, gy - cs / 2 + inset,
+                                     gx + cs / 2 - inset, gy + cs / 2 - inset)], 0.001)
+        self._visual_body(d / "goal.obj", goal_rgb())
+        _discs_obj(d / "fiducials.obj", self._fiducials, FIDUCIAL_RADIUS_CELLS * cs, 0.0008)
+        self._visual_body(d / "fiducials.obj", FIDUCIAL_RGB)
+
+    def _build_robots(self, cells: list[Cell], yaw0_rad: float) -> None:
+        cid, d = self._client, self._dir
+        plate = d / "plate.obj"
+        _discs_obj(plate, np.zeros((1, 2)), ROBOT_RADIUS_M, 0.0, segments=40)
+        cue = d / "cue.obj"
+        # A stripe from the plate center to the front rim: the plate's color region becomes a
+        # notched disc whose convex hull is still the whole disc (see central.physical.tracking).
+        half_w = 0.36 * ROBOT_RADIUS_M
+        _quads_obj(cue, [(0.0, -half_w, ROBOT_RADIUS_M * 1.0, half_w)], 0.0)
+        for k, cell in enumerate(cells):
+            urdf = d / f"robot{k}.urdf"
+            urdf.write_text(_robot_urdf(f"robot{k}", robot_rgb(k), plate, cue), encoding="utf-8")
+            x, y = self.frame.cell_center(cell)
+            body = p.loadURDF(str(urdf), [x, y, WHEEL_RADIUS_M + 0.0005],
+                              p.getQuaternionFromEuler([0, 0, yaw0_rad]),
+                              flags=p.URDF_USE_IMPLICIT_CYLINDER, physicsClientId=cid)
+            p.changeDynamics(body, -1, lateralFriction=0.0, rollingFriction=0.0,
+                             spinningFriction=0.0, physicsClientId=cid)
+            for j in (0, 1):
+                p.changeDynamics(body, j, lateralFriction=1.0, rollingFriction=0.0,
+                                 spinningFriction=0.0, physicsClientId=cid)
+            self._robots.append(int(body))
+        self._apply_wheels()
+
+    def _make_camera(self, elevation_deg: float) -> CameraInfo:
+        """Camera behind the bottom edge (y < 0), elevated, aimed at the floor's center.
+
+        The field of view is the smallest that holds the whole dark surround with a margin, so
+        that every fiducial and every cell is imaged well inside the frame.
+        """
+        fr = self.frame
+        m = SURROUND_CELLS * fr.cell_size_m
+        target = np.array([fr.width_m / 2.0, fr.height_m / 2.0, 0.0])
+        span = math.hypot(fr.width_m + 2 * m, fr.height_m + 2 * m)
+        dist = 1.25 * span
+        el = math.radians(elevation_deg)
+        eye = target + dist * np.array([0.0, -math.cos(el), math.sin(el)])
+        fwd = (target - eye) / np.linalg.norm(target - eye)
+        right = np.array([1.0, 0.0, 0.0])
+        up = np.cross(right, fwd)
+        w, h = self.image_size
+        aspect = w / h
+        corners = np.array([[-m, -m, 0], [fr.width_m + m, -m, 0], [fr.width_m + m,
+                            fr.height_m + m, 0], [-m, fr.height_m + m, 0]], dtype=float)
+        rel = corners - eye
+        zc = rel @ fwd
+        tx = np.abs(rel @ right) / zc
+        ty = np.abs(rel @ up) / zc
+        # Vertical extent is asymmetric about the optical axis; the margin covers both sides.
+        half = max(float(ty.max()), float(tx.max()) / aspect) * 1.04
+        fov_y = math.degrees(2.0 * math.atan(half))
+        return CameraInfo(eye_m=(float(eye[0]), float(eye[1]), float(eye[2])),
+                          target_m=(float(target[0]), float(target[1]), 0.0),
+                          up=(float(up[0]), float(up[1]), float(up[2])), fov_y_deg=fov_y,
+                          width_px=w, height_px=h, near_m=0.1, far_m=3.0 * dist)
+
+    # ---------------------------------------------------------------- stepping and commands
+
+    @property
+    def sim_time_s(self) -> float:
+        return self._sim_steps * PHYSICS_DT_S
+
+    def set_wheel_speeds(self, robot: int, left_rad_s: float, right_rad_s: float) -> None:
+        """Command robot ``robot``'s wheels (rad/s, positive drives forward); feeds the watchdog."""
+        if not 0 <= robot < self.n_robots:
+            raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        for name, v in (("left_rad_s", left_rad_s), ("right_rad_s", right_rad_s)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+        lim = MAX_WHEEL_SPEED_RAD_S
+        self._wheel_cmd[robot] = (min(max(left_rad_s, -lim), lim),
+                                  min(max(right_rad_s, -lim), lim))
+        self._last_cmd_s[robot] = self.sim_time_s
+        self._apply_wheels(robot)
+
+    def _apply_wheels(self, robot: int | None = None) -> None:
+        ids = range(self.n_robots) if robot is None else (robot,)
+        for k in ids:
+            p.setJointMotorControlArray(
+                self._robots[k], [0, 1], p.VELOCITY_CONTROL,
+                targetVelocities=[float(self._wheel_cmd[k, 0]), float(self._wheel_cmd[k, 1])],
+                forces=[WHEEL_MAX_TORQUE_N_M, WHEEL_MAX_TORQUE_N_M],
+                physicsClientId=self._client)
+
+    def _watchdog(self) -> None:
+        t = self.sim_time_s
+        stale = (t - self._last_cmd_s > self.watchdog_s) & np.any(self._wheel_cmd != 0.0, axis=1)
+        for k in np.flatnonzero(stale):
+            self._wheel_cmd[k] = 0.0
+            self._apply_wheels(int(k))
+
+    def step(self, dt_s: float) -> None:
+        """Advance the physics by ``dt_s`` (rounded to whole 1/240 s steps, at least one)."""
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        n = max(1, round(dt_s / PHYSICS_DT_S))
+        for _ in range(n):
+            self._watchdog()
+            p.stepSimulation(physicsClientId=self._client)
+            self._sim_steps += 1
+
+    def wheel_commands(self) -> np.ndarray:
+        """Wheel speeds in force, ``(N, 2) [left_rad_s, right_rad_s]`` (zero after the watchdog)."""
+        return self._wheel_cmd.copy()
+
+    # ---------------------------------------------------------------- observation
+
+    def render(self) -> np.ndarray:
+        """Camera image ``(H, W, 3)`` uint8 RGB, row 0 at the top (far edge, maze row 0)."""
+        w, h = self.image_size
+        _, _, rgba, _, _ = p.getCameraImage(
+            w, h, self._view, self._proj, renderer=p.ER_TINY_RENDERER, shadow=0,
+            lightDirection=[0.3, -0.4, 1.0], lightColor=[1.0, 1.0, 1.0],
+            lightAmbientCoeff=0.75, lightDiffuseCoeff=0.3, lightSpecularCoeff=0.0,
+            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=self._client)
+        img = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
+        if self.camera_model is not None:
+            img = self.camera_model.apply(img, self.sim_time_s)
+        return img
+
+    def ground_truth(self) -> np.ndarray:
+        """True poses ``(N, 3) [x_m, y_m, yaw_rad]`` (debug/benchmark use only)."""
+        out = np.empty((self.n_robots, 3))
+        for k, body in enumerate(self._robots):
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self._client)
+            out[k, 0], out[k, 1] = pos[0], pos[1]
+            out[k, 2] = p.getEulerFromQuaternion(orn)[2]
+        return out
+
+    def set_pose(self, robot: int, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """Teleport a robot (tests and benchmarks), at rest."""
+        if not 0 <= robot < self.n_robots:
+            raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        body = self._robots[robot]
+        p.resetBasePositionAndOrientation(body, [x_m, y_m, WHEEL_RADIUS_M + 0.0002],
+                                          p.getQuaternionFromEuler([0, 0, yaw_rad]),
+                                          physicsClientId=self._client)
+        p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self._client)
+
+    def fiducials_ground(self) -> np.ndarray:
+        """Surveyed fiducial centers ``(K, 2) [x_m, y_m]`` on the floor (z = 0)."""
+        return self._fiducials.copy()
+
+    def project(self, points_m: np.ndarray) -> np.ndarray:
+        """True image position ``(K, 2) [u_px, v_px]`` of 3-D ground-frame points ``(K, 3)``.
+
+        Pixel coordinates follow OpenCV: ``(0, 0)`` is the top-left corner of the top-left pixel.
+        """
+        pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
+        view = np.asarray(self._view).reshape(4, 4, order="F")
+        proj = np.asarray(self._proj).reshape(4, 4, order="F")
+        hom = np.c_[pts, np.ones(len(pts))] @ (proj @ view).T
+        ndc = hom[:, :2] / hom[:, 3:4]
+        w, h = self.image_size
+        return np.c_[(ndc[:, 0] + 1.0) * 0.5 * w, (1.0 - ndc[:, 1]) * 0.5 * h]
+
+    def close(self) -> None:
+        if not self._closed:
+            p.disconnect(physicsClientId=self._client)
+            self._tmp.cleanup()
+            self._closed = True
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown; nothing useful to report
+            pass

@@ -87,7 +87,7 @@ class CameraModel:
         h, w = image.shape[:2]
         img = image.astype(np.float32)
         if self.blur_sigma_px > 0.0:
-            img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
+            img = np.asarray(cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px), dtype=np.float32)
         img *= self.gain((h, w), t_s)[:, :, None]
         img *= np.asarray(self.color_cast_rgb, dtype=np.float32)
         if self.noise_sigma > 0.0:

@@ -56,7 +56,7 @@ class GridFrame:
         return ((c + 0.5) * self.cell_size_m, (self.rows - r - 0.5) * self.cell_size_m)
 
     def cell_of(self, x_m: float, y_m: float) -> Cell:
-        """The ``(row, col)`` containing a ground point; may be off the grid (check ``contains``)."""
+        """The ``(row, col)`` under a ground point; may be off the grid (see ``contains``)."""
         col = math.floor(x_m / self.cell_size_m)
         row = self.rows - 1 - math.floor(y_m / self.cell_size_m)
         return (int(row), int(col))

@@ -47,6 +47,8 @@ WHEEL_WIDTH_M = 0.01
 PLATE_HEIGHT_M = 0.0545
 #: The heading cue lies this far above the plate.
 CUE_LIFT_M = 0.001
+#: Half the width of the heading-cue stripe (center to front rim).
+CUE_HALF_WIDTH_M = 0.36 * ROBOT_RADIUS_M
 CASTER_RADIUS_M = 0.008
 CASTER_LIFT_M = 0.001
 BASE_MASS_KG = 0.4
@@ -147,6 +149,16 @@ def _discs_obj(path: Path, centers: np.ndarray, radius_m: float, z_m: float,
                           z_m))
         for s in range(segments):
             faces.append((i0, i0 + 1 + s, i0 + 1 + (s + 1) % segments))
+    _write_obj(path, verts, faces)
+
+
+def _cue_obj(path: Path, radius_m: float, half_width_m: float, segments: int = 8) -> None:
+    """The heading cue: the stripe ``0 <= x, |y| <= half_width_m`` clipped to the plate disc."""
+    a0 = math.asin(half_width_m / radius_m)
+    rim = [(radius_m * math.cos(a), radius_m * math.sin(a), 0.0)
+           for a in np.linspace(-a0, a0, segments + 1)]
+    verts = [(0.0, -half_width_m, 0.0), *rim, (0.0, half_width_m, 0.0)]
+    faces: list[tuple[int, ...]] = [(0, i, i + 1) for i in range(1, len(verts) - 1)]
     _write_obj(path, verts, faces)
 
 
@@ -282,31 +294,39 @@ class World:
                                      physicsClientId=self._client))
 
     def _build_floor(self) -> None:
+        """Floor meshes that do not overlap: TinyRenderer pays for every layer of every pixel."""
         cid, fr, d = self._client, self.frame, self._dir
         cs = fr.cell_size_m
-        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
-        self._plane = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=plane,
-                                        physicsClientId=cid)
-        p.changeDynamics(self._plane, -1, lateralFriction=1.0, physicsClientId=cid)
         m = SURROUND_CELLS * cs
-        _quads_obj(d / "surround.obj", [(-m, -m, fr.width_m + m, fr.height_m + m)], 0.0)
-        self._visual_body(d / "surround.obj", SURROUND_RGB)
-        _quads_obj(d / "floor.obj", [(0.0, 0.0, fr.width_m, fr.height_m)], 0.0005)
-        self._visual_body(d / "floor.obj", FLOOR_RGB)
-        black = []
+        w, h = fr.width_m, fr.height_m
+        frame_rects = [(-m, -m, w + m, 0.0), (-m, h, w + m, h + m),
+                       (-m, 0.0, 0.0, h), (w, 0.0, w + m, h)]
+        _quads_obj(d / "surround.obj", frame_rects, 0.0)
+        # The collision plane carries the surround as its visual: a plane without a visual
+        # shape is drawn by TinyRenderer as a large checkered texture (slow, and it shows).
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
+        vis = p.createVisualShape(p.GEOM_MESH, fileName=str(d / "surround.obj"),
+                                  rgbaColor=[*SURROUND_RGB, 1.0], physicsClientId=cid)
+        self._plane = p.createMultiBody(baseMass=0, baseCollisionShapeIndex=plane,
+                                        baseVisualShapeIndex=vis, physicsClientId=cid)
+        p.changeDynamics(self._plane, -1, lateralFriction=1.0, physicsClientId=cid)
+        white: list[tuple[float, float, float, float]] = []
+        black: list[tuple[float, float, float, float]] = []
         for r in range(fr.rows):
             for c in range(fr.cols):
-                if self.maze.obstacles[r, c]:
-                    x, y = fr.cell_center((r, c))
-                    black.append((x - cs / 2, y - cs / 2, x + cs / 2, y + cs / 2))
-        if black:
-            _quads_obj(d / "obstacles.obj", black, 0.001)
-            self._visual_body(d / "obstacles.obj", OBSTACLE_RGB)
-        gx, gy = fr.cell_center(self.maze.goal)
-        inset = 0.04 * cs
-        _quads_obj(d / "goal.obj", [(gx - cs / 2 + inset, gy - cs / 2 + inset,
-                                     gx + cs / 2 - inset, gy + cs / 2 - inset)], 0.001)
+                x, y = fr.cell_center((r, c))
+                rect = (x - cs / 2, y - cs / 2, x + cs / 2, y + cs / 2)
+                if (r, c) == self.maze.goal:
+                    _quads_obj(d / "goal.obj", [rect], 0.0)
+                elif self.maze.obstacles[r, c]:
+                    black.append(rect)
+                else:
+                    white.append(rect)
         self._visual_body(d / "goal.obj", goal_rgb())
+        for name, rects, rgb in (("floor", white, FLOOR_RGB), ("obstacles", black, OBSTACLE_RGB)):
+            if rects:
+                _quads_obj(d / f"{name}.obj", rects, 0.0)
+                self._visual_body(d / f"{name}.obj", rgb)
         _discs_obj(d / "fiducials.obj", self._fiducials, FIDUCIAL_RADIUS_CELLS * cs, 0.0008)
         self._visual_body(d / "fiducials.obj", FIDUCIAL_RGB)
 
@@ -317,8 +337,7 @@ class World:
         cue = d / "cue.obj"
         # A stripe from the plate center to the front rim: the plate's color region becomes a
         # notched disc whose convex hull is still the whole disc (see central.physical.tracking).
-        half_w = 0.36 * ROBOT_RADIUS_M
-        _quads_obj(cue, [(0.0, -half_w, ROBOT_RADIUS_M * 1.0, half_w)], 0.0)
+        _cue_obj(cue, ROBOT_RADIUS_M, CUE_HALF_WIDTH_M)
         for k, cell in enumerate(cells):
             urdf = d / f"robot{k}.urdf"
             urdf.write_text(_robot_urdf(f"robot{k}", robot_rgb(k), plate, cue), encoding="utf-8")
@@ -456,7 +475,9 @@ class World:
     def project(self, points_m: np.ndarray) -> np.ndarray:
         """True image position ``(K, 2) [u_px, v_px]`` of 3-D ground-frame points ``(K, 3)``.
 
-        Pixel coordinates follow OpenCV: ``(0, 0)`` is the top-left corner of the top-left pixel.
+        Pixel coordinates: ``(0, 0)`` is the top-left corner of the top-left pixel, so the
+        center of pixel ``[i, j]`` is ``(j + 0.5, i + 0.5)``. The half-pixel terms below match
+        where TinyRenderer actually rasterizes (measured with the fiducial discs).
         """
         pts = np.asarray(points_m, dtype=float).reshape(-1, 3)
         view = np.asarray(self._view).reshape(4, 4, order="F")
@@ -464,7 +485,7 @@ class World:
         hom = np.c_[pts, np.ones(len(pts))] @ (proj @ view).T
         ndc = hom[:, :2] / hom[:, 3:4]
         w, h = self.image_size
-        return np.c_[(ndc[:, 0] + 1.0) * 0.5 * w, (1.0 - ndc[:, 1]) * 0.5 * h]
+        return np.c_[(ndc[:, 0] + 1.0) * 0.5 * w + 0.5, (1.0 - ndc[:, 1]) * 0.5 * h - 0.5]
 
     def close(self) -> None:
         if not self._closed:

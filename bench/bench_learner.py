@@ -1,0 +1,99 @@
+"""Learner speed: hypothetical updates per second, compiled vs plain Python, and the wall time
+of ``dynafleet experiment`` (issue 2's targets: >= 2,000,000 updates/s on one core; 100 runs of
+1 and 2 agents, 10 trials, planning 100 on the two-robot maze in under 30 s on 2 cores).
+
+Run: ``.venv/bin/python -m bench.bench_learner`` (prints a Markdown section for BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.machine import describe
+from fleet import kernels
+from fleet.grid import CellState
+from fleet.learner import PRESETS, DynaAgent, agent_rng
+from fleet.maze import load_maze
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def converged_agent(maze_file: str) -> DynaAgent:
+    """An agent whose world model knows the maze, after a short warm-up of learning."""
+    maze = load_maze(ROOT / maze_file)
+    agent = DynaAgent(0, maze.shape, maze.starts[0], PRESETS["default"], agent_rng(0, 0, 0))
+    for r in range(maze.rows):
+        for c in range(maze.cols):
+            flat = r * maze.cols + c
+            if maze.obstacles[r, c]:
+                agent.model[flat] = CellState.OCCUPIED
+            else:
+                agent._mark_free(flat)
+    agent._set_goal(maze.goal[0] * maze.cols + maze.goal[1])
+    return agent
+
+
+def rate(fn, agent: DynaAgent, n: int) -> float:
+    c = agent.config
+    u = agent.rng.random((n, 2))
+    target = agent.target
+    slot = int(agent.slot[target])
+    best = 0.0
+    for _ in range(3):
+        t0 = time.perf_counter()
+        applied = fn(agent.E[0], agent.w, agent.model, agent.nbr, agent.free_cells,
+                     agent.n_free, target, slot, c.alpha, c.beta, c.gamma,
+                     kernels.ACTOR_BOUNDED, c.w_max, u)
+        dt = time.perf_counter() - t0
+        best = max(best, applied / dt)
+    return best
+
+
+def plan_rate(agent: DynaAgent, real_steps: int) -> float:
+    """Updates/s through ``agent.plan()`` (100 per call, rng draw and call overhead included)."""
+    t0 = time.perf_counter()
+    n = sum(agent.plan() for _ in range(real_steps))
+    return n / (time.perf_counter() - t0)
+
+
+def experiment_wall_s() -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "fleet.cli", "experiment", "--maze",
+               str(ROOT / "mazes/two_robot.maze"), "--agents", "1,2", "--trials", "10",
+               "--runs", "100", "--planning", "100", "--out", tmp, "--quiet", "--report",
+               "none", "--no-figures"]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        return time.perf_counter() - t0
+
+
+def main() -> None:
+    kernels.hypothetical_steps(np.zeros(1), np.zeros((1, 4)), np.ones(1, np.int8),
+                               -np.ones((1, 4), np.int64), np.zeros(1, np.int64), 1, -1, -1,
+                               1.0, 1.0, 0.5, 0, 1.0, np.zeros((1, 2)))  # compile
+    lines = ["## Learner (issue 2)", "", f"Machine: {describe()}", "",
+             "Command: `.venv/bin/python -m bench.bench_learner`", "",
+             "| maze | compiled kernel updates/s | via agent.plan() (100/step) | plain Python "
+             "loop updates/s | ratio |", "|---|---|---|---|---|"]
+    for maze_file in ("mazes/random10x10.maze", "mazes/random40x40.maze"):
+        agent = converged_agent(maze_file)
+        fast = rate(kernels.hypothetical_steps, agent, 2_000_000)
+        plan = plan_rate(agent, 20_000)
+        slow = rate(kernels.hypothetical_steps.py_func, agent, 50_000)
+        lines.append(f"| {Path(maze_file).stem} | {fast:,.0f} | {plan:,.0f} | {slow:,.0f} | "
+                     f"{fast / slow:.0f}x |")
+    wall = experiment_wall_s()
+    lines += ["", "`dynafleet experiment --maze mazes/two_robot.maze --agents 1,2 --trials 10 "
+              "--runs 100 --planning 100` (default preset, all cores, including process start "
+              f"and numba cache load): **{wall:.1f} s** wall (target < 30 s)."]
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,5 @@
+"""Central's physical layer: calibration, tracking, cell vision, control, radio (SPEC §7, seed1 §3).
+
+``calibration``, ``tracking`` and ``cellvision`` use OpenCV; ``control``, ``radio`` and
+``separation`` are pure (numpy only, time passed in).
+"""

@@ -1,0 +1,337 @@
+"""``dynafleet experiment``: fast in-process sweeps that reproduce (and extend) the papers.
+
+Every configuration of the sweep (agents x loss x planning x merge) runs ``--runs`` independent
+seeded runs of the in-process fleet simulator (:mod:`fleet.sim`), spread over the machine's cores.
+Outputs (see the README): ``legs.csv`` (byte-identical for the same arguments), ``summary.json``,
+``tables/`` (run 0 of each configuration), ``steps_per_trial.png``, ``policy_agent0.png``, and
+seed2's per-trial report of run 0 on the terminal.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet import cliutil
+from fleet.learner import PRESETS, LearnerConfig, LegStats
+from fleet.maze import Maze, load_maze, render_maze, shortest_path_length
+from fleet.results import (
+    leg_rows,
+    shortest_found_by,
+    slug,
+    summarize_config,
+    write_legs_csv,
+    write_summary,
+    write_tables,
+)
+from fleet.sim import run_fleet
+
+
+@dataclass(frozen=True)
+class Configuration:
+    label: str
+    agents: int
+    loss: float
+    config: LearnerConfig
+
+    def params(self) -> dict[str, Any]:
+        return {"agents": self.agents, "loss": self.loss, **self.config.to_dict()}
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    """Everything one ``dynafleet experiment`` needs (the parsed command line)."""
+
+    maze_path: str
+    configurations: tuple[Configuration, ...]
+    legs: int
+    runs: int
+    seed: int
+    max_decisions_per_leg: int
+    out: Path
+    jobs: int
+    report: str = "first"
+    progress: str = "bar"
+    figures: bool = True
+
+
+def _task(args: tuple[str, Configuration, int, int, int, int, bool]) -> dict[str, Any]:
+    maze_path, conf, legs, seed, run, budget, keep_tables = args
+    maze = load_maze(maze_path)
+    result = run_fleet(maze, conf.agents, conf.config, legs, seed=seed, run=run, loss=conf.loss,
+                       max_decisions_per_leg=budget)
+    rows: list[dict[str, Any]] = []
+    for k, agent_legs in enumerate(result.legs):
+        start = maze.starts[k]
+        d = shortest_path_length(maze, start)
+        rows.extend(leg_rows(conf.label, conf.agents, run, k, agent_legs, d, d))
+    out: dict[str, Any] = {"rows": rows}
+    if keep_tables:
+        tables = []
+        for agent in result.agents:
+            tables.append({
+                "E": agent.evaluation().copy(), "w": agent.policy().copy(),
+                "model": agent.world_model(), "goal": agent.goal_cell,
+                "start": agent.cell_of(agent.start), "first_goal": agent.first_goal_snapshot,
+            })
+        out["tables"] = tables
+        out["legs0"] = result.legs[0]
+    return out
+
+
+def seed2_report(maze: Maze, legs: Sequence[LegStats], model: np.ndarray) -> str:
+    """seed2 §5's per-trial report: visits per cell, ``#`` for identified obstacles, counts."""
+    lines = []
+    occupied = model == 2
+    for s in legs:
+        visits = s.visits.reshape(maze.shape)
+        lines.append(f"TRIAL {s.leg + 1} ({'out' if s.direction == 0 else 'back'})")
+        lines.append(render_maze(maze, visits, occupied).rstrip("\n"))
+        lines.append(f"{s.steps} steps {s.obstacle_hits} obstacle hits {s.decisions} decisions "
+                     f"{s.steps} motions {s.escapes} escapes {s.deadlocks} deadlocks"
+                     + ("" if s.finished else "  UNFINISHED (budget)"))
+        lines.append("")
+    return "\n".join(lines)
+
+
+class Progress:
+    """Progress of a long command: a bar on a terminal, JSON lines with --json, or nothing."""
+
+    def __init__(self, total: int, mode: str, label: str = "experiment") -> None:
+        self.total, self.mode, self.label = total, mode, label
+        self.start = time.monotonic()
+        self.done = 0
+        self._last_print = -1.0
+
+    def update(self, done: int, extra: dict[str, Any] | None = None) -> None:
+        self.done = done
+        elapsed = time.monotonic() - self.start
+        eta = elapsed / done * (self.total - done) if done else float("nan")
+        if self.mode == "json":
+            rec = {"event": "progress", "done": done, "total": self.total,
+                   "elapsed_s": round(elapsed, 3), "eta_s": None if done == 0 else round(eta, 3)}
+            rec.update(extra or {})
+            print(json.dumps(rec), flush=True)
+        elif self.mode == "bar":
+            now = time.monotonic()
+            if done < self.total and now - self._last_print < 0.2:
+                return
+            self._last_print = now
+            width = 30
+            fill = int(width * done / max(self.total, 1))
+            msg = (f"{self.label}: [{'#' * fill}{'.' * (width - fill)}] {done}/{self.total} runs"
+                   f"  {elapsed:6.1f}s elapsed" + ("" if done == 0 else f"  ~{eta:5.1f}s left"))
+            end = "\n" if done >= self.total else ""
+            if sys.stderr.isatty():
+                print("\r" + msg, end=end, file=sys.stderr, flush=True)
+            elif done >= self.total or done % max(1, self.total // 10) == 0:
+                print(msg, file=sys.stderr, flush=True)
+
+
+def run_experiment(spec: ExperimentSpec) -> dict[str, Any]:
+    maze = load_maze(spec.maze_path)
+    for conf in spec.configurations:
+        if conf.agents > len(maze.starts):
+            from fleet.cliutil import UsageError
+            raise UsageError(f"maze {spec.maze_path} has {len(maze.starts)} starts; "
+                             f"cannot run {conf.agents} agents")
+    spec.out.mkdir(parents=True, exist_ok=True)
+    tasks = [(spec.maze_path, conf, spec.legs, spec.seed, run, spec.max_decisions_per_leg,
+              run == 0)
+             for conf in spec.configurations for run in range(spec.runs)]
+    progress = Progress(len(tasks), spec.progress)
+    progress.update(0)
+    results: list[dict[str, Any]] = [{} for _ in tasks]
+    t0 = time.monotonic()
+    if spec.jobs <= 1 or len(tasks) == 1:
+        for i, t in enumerate(tasks):
+            results[i] = _task(t)
+            progress.update(i + 1)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(spec.jobs) as pool:
+            for n, (i, res) in enumerate(pool.imap_unordered(_indexed_task, enumerate(tasks),
+                                                             chunksize=1), start=1):
+                results[i] = res
+                progress.update(n)
+    wall_s = time.monotonic() - t0
+    rows = [row for res in results for row in res["rows"]]
+    write_legs_csv(spec.out / "legs.csv", rows)
+    tables_dir = spec.out / "tables"
+    tables_dir.mkdir(exist_ok=True)
+    summary: dict[str, Any] = {"format": 1, "maze": maze.name, "maze_file": spec.maze_path,
+                               "shape": list(maze.shape), "legs": spec.legs, "runs": spec.runs,
+                               "seed": spec.seed,
+                               "max_decisions_per_leg": spec.max_decisions_per_leg,
+                               "configurations": []}
+    reports = []
+    for ci, conf in enumerate(spec.configurations):
+        conf_rows = [r for r in rows if r["config"] == conf.label]
+        entry = {"label": conf.label, "params": conf.params(),
+                 **summarize_config(conf_rows, spec.legs, conf.config.symmetric, spec.runs,
+                                    conf.agents)}
+        entry["shortest_found_by_out_leg"] = [
+            shortest_found_by(conf_rows, t) for t in range(_out_legs(spec.legs, conf))]
+        summary["configurations"].append(entry)
+        run0 = results[ci * spec.runs]
+        for k, tab in enumerate(run0["tables"]):
+            write_tables(tables_dir / f"{slug(conf.label)}_agent{k}.npz", tab["E"], tab["w"],
+                         tab["model"], tab["goal"], tab["start"], tab["first_goal"])
+        if spec.report == "all" or (spec.report == "first" and ci == 0):
+            reports.append(f"== {conf.label}: run 0, agent 0 ==\n"
+                           + seed2_report(maze, run0["legs0"], run0["tables"][0]["model"]))
+    write_summary(spec.out / "summary.json", summary)
+    if spec.progress != "json":
+        for rep in reports:
+            print(rep)
+        _print_table(summary)
+        print(f"{len(tasks)} runs in {wall_s:.1f} s on {spec.jobs} worker(s); results in "
+              f"{spec.out}")
+    else:
+        print(json.dumps({"event": "done", "runs": len(tasks), "wall_s": round(wall_s, 3),
+                          "out": str(spec.out)}), flush=True)
+    if spec.figures:
+        _figures(spec, summary, results)
+    return summary
+
+
+def _indexed_task(item: tuple[int, tuple[str, Configuration, int, int, int, int, bool]]
+                  ) -> tuple[int, dict[str, Any]]:
+    i, t = item
+    return i, _task(t)
+
+
+def _out_legs(legs: int, conf: Configuration) -> int:
+    return (legs + 1) // 2 if conf.config.symmetric else legs
+
+
+def _print_table(summary: dict[str, Any]) -> None:
+    print("steps per trial: mean [95% CI] (unfinished)")
+    for c in summary["configurations"]:
+        cells = []
+        for t in c["trials"]:
+            if t["mean"] is None:
+                cells.append("   -   ")
+            else:
+                cells.append(f"{t['mean']:.1f} [{t['ci95'][0]:.1f},{t['ci95'][1]:.1f}]"
+                             + (f" ({t['unfinished']})" if t["unfinished"] else ""))
+        print(f"  {c['label']}: " + "  ".join(cells))
+        print(f"    deadlocks per run: {c['deadlocks_total_mean']:.2f}, worst leg "
+              f"{c['deadlocks_worst_leg']}; unfinished runs {c['unfinished_runs']}/{c['runs']}; "
+              f"longest leg {c['max_leg_steps']} steps")
+
+
+def _figures(spec: ExperimentSpec, summary: dict[str, Any],
+             results: list[dict[str, Any]]) -> None:
+    try:
+        from fleet import plots
+    except ImportError:  # plots are optional for headless sweeps
+        return
+    plots.plot_steps_per_trial(summary, spec.out / "steps_per_trial.png")
+    tab = results[0]["tables"][0]
+    plots.plot_policy(tab["E"][0], tab["w"], tab["model"], tab["goal"], tab["start"],
+                      spec.out / "policy_agent0.png",
+                      title=f"{spec.configurations[0].label}: agent 0 after run 0")
+
+
+def build_parser() -> cliutil.Parser:
+    p = cliutil.Parser(prog="dynafleet experiment", description=__doc__.splitlines()[0])
+    p.add_argument("--maze", required=True, help="maze file (see mazes/)")
+    p.add_argument("--agents", type=cliutil.int_list, default=[1],
+                   help="comma list of fleet sizes, e.g. 1,2,4")
+    p.add_argument("--trials", type=cliutil.positive_int, default=10,
+                   help="legs per agent (with symmetric learning: out and back count one each)")
+    p.add_argument("--runs", type=cliutil.positive_int, default=20, help="independent runs")
+    p.add_argument("--preset", choices=sorted(PRESETS), default="default",
+                   help="paper: the algorithm as the papers write it; default: dynafleet's")
+    p.add_argument("--learner", choices=["dyna-ac", "dyna-q"], default=None)
+    p.add_argument("--planning", type=str, default=None,
+                   help="hypothetical steps per real step; a comma list sweeps it")
+    p.add_argument("--alpha", type=cliutil.positive_float, default=None)
+    p.add_argument("--beta", type=cliutil.positive_float, default=None)
+    p.add_argument("--gamma", type=float, default=None)
+    p.add_argument("--w-max", type=cliutil.positive_float, default=None,
+                   help="policy value bound of the bounded actor")
+    p.add_argument("--actor", choices=["paper", "bounded"], default=None)
+    p.add_argument("--escape", choices=["paper", "retreat"], default=None)
+    p.add_argument("--merge", type=str, default=None,
+                   help="mirrored|literal, or a comma list of both to compare")
+    p.add_argument("--share-free", choices=["on", "off"], default=None,
+                   help="record a received transition's cells as FREE")
+    p.add_argument("--no-symmetric", action="store_true",
+                   help="put the agent back on its start after each outward leg (seed2)")
+    p.add_argument("--loss", type=str, default="0",
+                   help="drop probability per message on the cooperation channel; a comma list "
+                        "sweeps it")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-decisions", type=cliutil.positive_int, default=100_000,
+                   help="per-leg budget; legs that exceed it are reported unfinished")
+    p.add_argument("--jobs", type=cliutil.positive_int, default=os.cpu_count() or 1)
+    p.add_argument("--out", default="runs/experiment", help="output directory")
+    p.add_argument("--report", choices=["first", "all", "none"], default="first",
+                   help="seed2's per-trial report of run 0 (first configuration, all, none)")
+    p.add_argument("--no-figures", action="store_true")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quiet", action="store_true", help="no progress")
+    g.add_argument("--json", action="store_true", help="progress as JSON lines on stdout")
+    return p
+
+
+def spec_from_args(argv: Sequence[str]) -> ExperimentSpec:
+    from fleet.cliutil import UsageError
+
+    a = build_parser().parse_args(list(argv))
+    base = PRESETS[a.preset]
+    changes: dict[str, Any] = {}
+    for name in ("learner", "alpha", "beta", "gamma", "w_max", "actor", "escape"):
+        v = getattr(a, name)
+        if v is not None:
+            changes[name] = v
+    if a.share_free is not None:
+        changes["share_free"] = a.share_free == "on"
+    if a.no_symmetric:
+        changes["symmetric"] = False
+    try:
+        base = base.with_(**changes)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        losses = cliutil.float_list(a.loss)
+        plannings = ([base.planning] if a.planning is None
+                     else [cliutil.non_negative_int(t) for t in a.planning.split(",")])
+    except Exception as exc:  # argparse.ArgumentTypeError carries the one-line reason
+        raise UsageError(f"argument --loss/--planning: {exc}") from None
+    if any(not 0.0 <= x <= 1.0 for x in losses):
+        raise UsageError(f"argument --loss: every value must be in [0, 1], got {a.loss}")
+    merges = [base.merge] if a.merge is None else [m.strip() for m in a.merge.split(",")]
+    for m in merges:
+        if m not in ("mirrored", "literal"):
+            raise UsageError(f"argument --merge: expected mirrored or literal, got {m!r}")
+    axes = {"agents": a.agents, "loss": losses, "planning": plannings, "merge": merges}
+    swept = [k for k, v in axes.items() if len(v) > 1]
+    confs = []
+    for agents, loss, planning, merge in itertools.product(*axes.values()):
+        cfg = base.with_(planning=planning, merge=merge)
+        values = {"agents": agents, "loss": loss, "planning": planning, "merge": merge}
+        label = ",".join(f"{k}={values[k]}" for k in (swept or ["agents"]))
+        confs.append(Configuration(label, agents, loss, cfg))
+    progress = "none" if a.quiet else "json" if a.json else "bar"
+    return ExperimentSpec(a.maze, tuple(confs), a.trials, a.runs, a.seed, a.max_decisions,
+                          Path(a.out), a.jobs, a.report, progress, not a.no_figures)
+
+
+def cli_main(argv: list[str]) -> int:
+    spec = spec_from_args(argv)
+    load_maze(spec.maze_path)  # fail early with the maze's own error
+    run_experiment(spec)
+    return 0

@@ -46,10 +46,13 @@ ACTION_NAMES = ("LEFT", "RIGHT", "UP", "DOWN")
 Cell = tuple[int, int]
 
 
+_DELTA_TUPLES = tuple((int(r), int(c)) for r, c in DELTAS)
+
+
 def step_cell(cell: Cell, action: int) -> Cell:
     """The cell reached from ``cell`` by ``action`` (possibly off the grid)."""
-    dr, dc = DELTAS[action]
-    return (cell[0] + int(dr), cell[1] + int(dc))
+    dr, dc = _DELTA_TUPLES[action]
+    return (cell[0] + dr, cell[1] + dc)
 
 
 def on_grid(cell: Cell, rows: int, cols: int) -> bool:

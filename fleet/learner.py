@@ -20,6 +20,7 @@ same seed gives the same agent in any process. Pure code: no I/O, no clock.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
 from typing import Any
@@ -29,6 +30,11 @@ import numpy as np
 from fleet import kernels
 from fleet.grid import DELTAS, N_ACTIONS, OPPOSITE, Cell, CellState, Outcome, neighbour_table
 from fleet.symmetric import transform_policy
+
+# Plain ints for the hot paths (IntEnum attribute access is slow in CPython 3.11).
+_UNKNOWN, _FREE, _OCCUPIED = int(CellState.UNKNOWN), int(CellState.FREE), int(CellState.OCCUPIED)
+_MOVED, _OBSTACLE, _BLOCKED = int(Outcome.MOVED), int(Outcome.OBSTACLE), int(Outcome.BLOCKED)
+_OPP = tuple(int(v) for v in OPPOSITE)
 
 OUTWARD, RETURN = 0, 1
 
@@ -228,26 +234,24 @@ class _AgentBase:
 
     # -- world model ----------------------------------------------------------------------------
     def _mark_free(self, flat: int) -> bool:
-        if self.model[flat] == CellState.FREE:
-            return False
-        if self.model[flat] == CellState.OCCUPIED:
-            return False  # keep what this agent saw itself; a free report never erases it
-        self.model[flat] = CellState.FREE
+        if self.model[flat] != _UNKNOWN:
+            return False  # known FREE already, or OCCUPIED: a free report never erases that
+        self.model[flat] = _FREE
         self.slot[flat] = self.n_free
         self.free_cells[self.n_free] = flat
         self.n_free += 1
         return True
 
     def _mark_occupied(self, flat: int) -> bool:
-        if self.model[flat] != CellState.UNKNOWN:
+        if self.model[flat] != _UNKNOWN:
             return False
-        self.model[flat] = CellState.OCCUPIED
+        self.model[flat] = _OCCUPIED
         return True
 
     def _set_goal(self, flat: int) -> bool:
         if self.goal == flat:
             return False
-        if self.model[flat] == CellState.OCCUPIED:
+        if self.model[flat] == _OCCUPIED:
             return False
         self.goal = flat
         self._mark_free(flat)
@@ -344,7 +348,7 @@ class _AgentBase:
         out: list[Message] = []
         x = self.pos
         y = int(self.nbr[x, action])
-        if outcome == Outcome.OBSTACLE:
+        if outcome == _OBSTACLE:
             self.leg.obstacle_hits += 1
             if escaping:
                 self._escape_left -= 1
@@ -352,12 +356,12 @@ class _AgentBase:
             if y >= 0 and self._mark_occupied(y):
                 out.append(Discovery(self.cell_of(y), DiscoveryKind.OBSTACLE))
             return out
-        if outcome == Outcome.BLOCKED:
+        if outcome == _BLOCKED:
             if escaping:
                 self._escape_left -= 1
             self._on_blocked(action, reason, must_yield)
             return out
-        if outcome != Outcome.MOVED:
+        if outcome != _MOVED:
             raise ValueError(f"unknown outcome {outcome!r}")
         if cell is not None:
             reported = self._checked_flat(cell)
@@ -488,7 +492,7 @@ class DynaAgent(_AgentBase):
                           c.gamma, self._actor, c.w_max)
         value = float(self.w[x, a])
         if c.merge == "mirrored" and self.direction == RETURN:
-            return PolicyValue(self.cell_of(y), int(OPPOSITE[a]), value)
+            return PolicyValue(self.cell_of(y), _OPP[a], value)
         return PolicyValue(self.cell_of(x), a, value)
 
     def plan(self) -> int:
@@ -512,7 +516,7 @@ class DynaAgent(_AgentBase):
         """Merge another agent's outward-frame policy value: ``w = (w + value) / 2``."""
         if not 0 <= int(action) < N_ACTIONS:
             raise ValueError(f"action must be in 0..3, got {action}")
-        if not np.isfinite(value):
+        if not math.isfinite(value):
             raise ValueError(f"policy value must be finite, got {value}")
         x = self._checked_flat(cell)
         a = int(action)
@@ -523,10 +527,11 @@ class DynaAgent(_AgentBase):
             self._mark_free(x)
             self._mark_free(y)
         if self.config.merge == "mirrored" and self.direction == RETURN:
-            x, a = y, int(OPPOSITE[a])
-        v = (self.w[x, a] + float(value)) / 2.0
+            x, a = y, _OPP[a]
+        v = (float(self.w[x, a]) + float(value)) / 2.0
         if self._actor == kernels.ACTOR_BOUNDED:
-            v = float(np.clip(v, -self.config.w_max, self.config.w_max))
+            w_max = self.config.w_max
+            v = w_max if v > w_max else -w_max if v < -w_max else v
         self.w[x, a] = v
         self.leg.values_merged += 1
         return True

@@ -62,15 +62,15 @@ class LossyChannel:
         self.sent = 0
         self.lost = 0
 
-    def deliver(self, receivers: int) -> np.ndarray:
+    def deliver(self, receivers: int) -> list[bool]:
         """Which of ``receivers`` deliveries of one message arrive."""
         self.sent += 1
         if receivers == 0:
-            return np.zeros(0, dtype=bool)
+            return []
         if self.loss == 0.0:
-            return np.ones(receivers, dtype=bool)
-        ok = self.rng.random(receivers) >= self.loss
-        self.lost += int(receivers - ok.sum())
+            return [True] * receivers
+        ok = (self.rng.random(receivers) >= self.loss).tolist()
+        self.lost += receivers - sum(ok)
         return ok
 
 
@@ -136,7 +136,7 @@ def run_fleet(maze: Maze, n_agents: int, config: LearnerConfig, legs: int, seed:
             stats = agents[sender].completed[-1] if _just_finished(agents[sender]) \
                 else agents[sender].leg
             stats.messages_sent += 1
-            stats.messages_lost += int(len(receivers) - ok.sum())
+            stats.messages_lost += len(receivers) - sum(ok)
             for j, arrived in zip(receivers, ok, strict=True):
                 if arrived:
                     apply_message(agents[j], msg)

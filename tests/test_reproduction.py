@@ -1,0 +1,79 @@
+"""Reproductions of the papers' reference behaviour with the in-process simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet.grid import N_ACTIONS, CellState
+from fleet.learner import PRESETS
+from fleet.maze import bfs_distances, load_maze, shortest_path
+from fleet.sim import run_fleet
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def greedy_path(w: np.ndarray, model: np.ndarray, goal: tuple[int, int],
+                start: tuple[int, int]) -> list[tuple[int, int]] | None:
+    """The cells visited following argmax w from ``start``; None if it never reaches the goal."""
+    rows, cols = model.shape
+    cell = start
+    path = [cell]
+    for _ in range(rows * cols):
+        if cell == goal:
+            return path
+        best, best_a = -np.inf, -1
+        for a, (dr, dc) in enumerate(((0, -1), (0, 1), (-1, 0), (1, 0))):
+            r, c = cell[0] + dr, cell[1] + dc
+            if 0 <= r < rows and 0 <= c < cols and model[r, c] != CellState.OCCUPIED \
+                    and w[cell[0], cell[1], a] > best:
+                best, best_a = w[cell[0], cell[1], a], a
+        assert 0 <= best_a < N_ACTIONS
+        cell = (cell[0] + (0, 0, -1, 1)[best_a], cell[1] + (-1, 1, 0, 0)[best_a])
+        path.append(cell)
+    return None
+
+
+@pytest.mark.parametrize("preset", ["paper", "default"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_seed2_figure2_converged_evaluation_and_greedy_policy(preset, seed):
+    maze = load_maze(ROOT / "mazes/seed2_fig2.maze")
+    cfg = PRESETS[preset].with_(planning=50, symmetric=False)
+    run = run_fleet(maze, 1, cfg, 15, seed=seed)
+    agent = run.agents[0]
+    E = agent.evaluation()[0]
+    gamma = cfg.gamma
+    model = agent.world_model()
+    w = agent.policy()
+    # The greedy path from the start is a shortest one, and E along it is gamma^(d-1).
+    path = greedy_path(w, model, maze.goal, maze.starts[0])
+    assert path is not None and len(path) == len(shortest_path(maze, maze.starts[0]))
+    for i, cell in enumerate(path[:-1]):
+        d = len(path) - 1 - i  # steps to the goal
+        assert E[cell] == pytest.approx(gamma ** (d - 1), abs=0.03), (cell, d, E[cell])
+    assert E[maze.goal] == 0.0  # the target's own evaluation is never updated
+    visited = [(r, c) for r in range(maze.rows) for c in range(maze.cols)
+               if model[r, c] == CellState.FREE and (r, c) != maze.goal]
+    assert len(visited) >= len(path) - 1
+    for cell in visited:
+        assert greedy_path(w, model, maze.goal, cell) is not None, cell
+    # and the last legs take the shortest path
+    assert run.legs[0][-1].steps == len(path) - 1
+
+
+def test_symmetric_return_leg_converges_to_mirrored_evaluation():
+    # seed1 §2.2: the second evaluation converges to a symmetric version of the first.
+    maze = load_maze(ROOT / "mazes/seed2_fig2.maze")
+    run = run_fleet(maze, 1, PRESETS["default"].with_(planning=50), 20, seed=4)
+    agent = run.agents[0]
+    E_out, E_back = agent.evaluation()
+    d_goal = bfs_distances(maze, maze.goal)
+    d_start = bfs_distances(maze, maze.starts[0])
+    path = greedy_path(agent.policy(), agent.world_model(), maze.goal, maze.starts[0])
+    assert path is not None
+    for cell in path[1:-1]:
+        assert E_out[cell] == pytest.approx(0.9 ** (d_goal[cell] - 1), abs=0.05)
+        assert E_back[cell] == pytest.approx(0.9 ** (d_start[cell] - 1), abs=0.05)
+    assert [s.steps for s in run.legs[0][-4:]] == [7, 7, 7, 7]

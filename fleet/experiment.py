@@ -191,10 +191,11 @@ def run_experiment(spec: ExperimentSpec) -> dict[str, Any]:
             reports.append(f"== {conf.label}: run 0, agent 0 ==\n"
                            + seed2_report(maze, run0["legs0"], run0["tables"][0]["model"]))
     write_summary(spec.out / "summary.json", summary)
-    if spec.progress != "json":
+    if spec.progress == "bar":
         for rep in reports:
             print(rep)
         _print_table(summary)
+    if spec.progress != "json":
         print(f"{len(tasks)} runs in {wall_s:.1f} s on {spec.jobs} worker(s); results in "
               f"{spec.out}")
     else:
@@ -282,7 +283,8 @@ def build_parser() -> cliutil.Parser:
                    help="seed2's per-trial report of run 0 (first configuration, all, none)")
     p.add_argument("--no-figures", action="store_true")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--quiet", action="store_true", help="no progress")
+    g.add_argument("--quiet", action="store_true",
+                   help="no progress, report or table: only where the results went")
     g.add_argument("--json", action="store_true", help="progress as JSON lines on stdout")
     return p
 

@@ -102,6 +102,8 @@ class LearnerConfig:
     """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower
     priority yields and retreats on a non-backtracking random walk for a random number of steps
     drawn from a window that doubles with every repeated conflict (binary exponential backoff)."""
+    hold_conflicts: int = 2
+    """With ``retreat``: a robot with priority yields too after this many conflicts in a row."""
     backoff_max_exp: int = 6
     """The retreat window is at most ``2**backoff_max_exp`` steps."""
     epsilon: float = 0.1
@@ -128,6 +130,8 @@ class LearnerConfig:
             raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
         if not 0 <= self.planning <= 1_000_000:
             raise ValueError(f"planning must be in 0..1000000, got {self.planning}")
+        if not 0 <= self.hold_conflicts <= 1000:
+            raise ValueError(f"hold_conflicts must be in 0..1000, got {self.hold_conflicts}")
         if not 0 <= self.backoff_max_exp <= 16:
             raise ValueError(f"backoff_max_exp must be in 0..16, got {self.backoff_max_exp}")
 
@@ -301,9 +305,11 @@ class _AgentBase:
             self._escape_blocked = action
             self._escape_last = -1
             return
-        if not must_yield:
-            return  # the robot with priority keeps to its policy; the other one makes way
         self._conflicts += 1
+        if not must_yield and self._conflicts <= self.config.hold_conflicts:
+            return  # the robot with priority keeps to its policy while the other makes way
+        # Yield: the robot of lower priority at once; the one with priority too once it has
+        # been held up ``hold_conflicts`` times in a row (the other robot may have no way out).
         window = 2 ** min(self._conflicts, self.config.backoff_max_exp)
         self._escape_left = 1 + int(self.rng.random() * window) % window
         self._escape_blocked = action

@@ -1,0 +1,205 @@
+"""Distributed fleet speed (issue 3): the step round trip agent -> central -> agent in grid mode
+(target median < 1 ms) and fleet real steps/s for 1, 2, 4, 8 and 16 agent processes beside
+:func:`fleet.sim.run_fleet`'s rate on the same maze in the same run.
+
+Run: ``.venv/bin/python -m bench.bench_fleet`` (writes bench/FLEET_RESULTS.md; ``--quick`` for a
+short smoke run that writes nothing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from bench.machine import describe
+from fleet import messages as m
+from fleet import runner
+from fleet.learner import PRESETS
+from fleet.maze import parse_maze
+from fleet.sim import run_fleet
+from fleet.transport import client_config
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "bench" / "FLEET_RESULTS.md"
+
+#: 16 starts along the top, a few walls, the goal bottom right.
+BENCH_MAZE = """\
+SSSSSSSSSSSSSSSS
+................
+..#....#....#...
+..#....#....#...
+................
+.....#....#.....
+.....#....#.....
+...............G
+"""
+
+
+def step_round_trip(samples: int) -> dict[str, float]:
+    """Median and p99 of StepRequest -> StepReply through a router to a central process."""
+    import zenoh
+
+    with tempfile.TemporaryDirectory() as tmp:
+        maze_file = Path(tmp) / "bench.maze"
+        maze_file.write_text(BENCH_MAZE)
+        cfg = runner.RunConfig(maze=maze_file, agents=1, trials=1, out=Path(tmp) / "out",
+                               progress=False, fleet=f"b{uuid.uuid4().hex[:8]}")
+        fleet = runner.Fleet(cfg)
+        try:
+            fleet.open()
+            fleet.start_central()
+            if not fleet.wait_central(30):
+                raise RuntimeError("central did not come up")
+            with zenoh.open(client_config([fleet.endpoint])) as client:
+                hello = m.encode(m.Hello(0, 0))
+                assign = None
+                while assign is None:
+                    for r in client.get(m.key_hello(cfg.fleet, 0), payload=hello, timeout=2.0):
+                        if r.ok is not None:
+                            assign = m.decode(bytes(r.ok.payload.to_bytes()), m.Assign)
+                assert isinstance(assign, m.Assign)
+                querier = client.declare_querier(m.key_step(cfg.fleet, 0), timeout=2.0)
+                times = []
+                for seq in range(1, samples + 1):
+                    # UP from the top row is off the grid: an obstacle, the agent stays put.
+                    req = m.encode(m.StepRequest(0, seq, assign.cell, 2))
+                    t0 = time.perf_counter()
+                    ok = False
+                    for r in querier.get(payload=req):
+                        if r.ok is not None:
+                            reply = m.decode(bytes(r.ok.payload.to_bytes()), m.StepReply,
+                                             shape=(assign.rows, assign.cols))
+                            ok = isinstance(reply, m.StepReply) and reply.status == "ok"
+                    times.append(time.perf_counter() - t0)
+                    if not ok:
+                        raise RuntimeError(f"step {seq} got no answer")
+                querier.undeclare()
+        finally:
+            fleet.close()
+    t = np.asarray(times[samples // 10:]) * 1e3  # drop the warm-up
+    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
+            "mean_ms": float(t.mean()), "n": int(t.size)}
+
+
+def fleet_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
+    """Real steps per second of the distributed fleet, from the moment every agent is stepping."""
+    with tempfile.TemporaryDirectory() as tmp:
+        maze_file = Path(tmp) / "bench.maze"
+        maze_file.write_text(BENCH_MAZE)
+        cfg = runner.RunConfig(maze=maze_file, agents=agents, trials=trials,
+                               out=Path(tmp) / "out", seed=seed, progress=False,
+                               checkpoint_every=0, fleet=f"b{uuid.uuid4().hex[:8]}")
+        fleet = runner.Fleet(cfg)
+        try:
+            t_launch = time.monotonic()
+            fleet.start()
+            while len(fleet.progress) < agents:
+                if time.monotonic() - t_launch > 120:
+                    raise RuntimeError("agents did not start")
+                time.sleep(0.005)
+            t0 = time.monotonic()
+            codes = fleet.wait_agents(600)
+            t1 = time.monotonic()
+            st = fleet.status()
+        finally:
+            fleet.close()
+        if any(c != 0 for c in codes.values()):
+            raise RuntimeError(f"agents failed: {codes}")
+        results = [fleet.read_result(k) for k in range(agents)]
+        steps = sum(leg["steps"] for r in results if r for leg in r["legs"])
+        requests = sum(r["seq"] for r in results if r)
+        executed = sum(int(a["executed"]) for a in st.agents.values()) if st else -1
+    return {"steps": steps, "requests": requests, "executed": executed, "wall_s": t1 - t0,
+            "startup_s": t0 - t_launch, "steps_per_s": steps / (t1 - t0)}
+
+
+def sim_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
+    maze = parse_maze(BENCH_MAZE, name="bench")
+    run_fleet(maze, 1, PRESETS["default"], 1, seed=seed)  # compile
+    t0 = time.perf_counter()
+    r = run_fleet(maze, agents, PRESETS["default"], trials, seed=seed)
+    dt = time.perf_counter() - t0
+    steps = sum(s.steps for legs in r.legs for s in legs)
+    return {"steps": steps, "wall_s": dt, "steps_per_s": steps / dt}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--quick", action="store_true", help="a short smoke run; writes nothing")
+    p.add_argument("--samples", type=int, default=5000)
+    p.add_argument("--trials", type=int, default=4)
+    p.add_argument("--seed", type=int, default=1)
+    a = p.parse_args(argv)
+    counts = [1, 2] if a.quick else [1, 2, 4, 8, 16]
+    samples = 500 if a.quick else a.samples
+    trials = 2 if a.quick else a.trials
+    rt = step_round_trip(samples)
+    print(f"step round trip: median {rt['median_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms "
+          f"({rt['n']} samples)", flush=True)
+    rows = []
+    for n in counts:
+        f = fleet_rate(n, trials, a.seed)
+        s = sim_rate(n, trials, a.seed)
+        rows.append((n, f, s))
+        print(f"{n:2d} agents: fleet {f['steps_per_s']:8.0f} real steps/s ({f['steps']} steps "
+              f"in {f['wall_s']:.2f} s, start-up {f['startup_s']:.1f} s); run_fleet "
+              f"{s['steps_per_s']:8.0f} steps/s", flush=True)
+    if a.quick:
+        return 0
+    lines = [
+        "# Distributed fleet benchmark (issue 3)", "",
+        "Command: `.venv/bin/python -m bench.bench_fleet` "
+        f"(samples {samples}, trials {trials} legs per agent, seed {a.seed}, preset default, "
+        "planning 100, grid executor, no loss).", "",
+        f"Machine: {describe()}; eclipse-zenoh {_zenoh_version()}.", "",
+        "## Step round trip agent -> router -> central -> router -> agent", "",
+        "A client process's `StepRequest` query through the embedded Python router to the central "
+        "process (grid executor, exactly-once journal on, flushed per step) and back, msgpack "
+        "encode/decode and validation "
+        "included; the first 10 % of samples are dropped as warm-up.", "",
+        "| samples | median | p99 | mean | target |", "|---|---|---|---|---|",
+        f"| {rt['n']} | {rt['median_ms']:.3f} ms | {rt['p99_ms']:.3f} ms | "
+        f"{rt['mean_ms']:.3f} ms | median < 1 ms: {'met' if rt['median_ms'] < 1 else 'MISSED'} |",
+        "",
+        "## Real steps per second", "",
+        "Distributed: N agent processes + central + router on this machine, counted from the "
+        "moment every agent is stepping to the last exit (start-up shown apart). `run_fleet`: "
+        "the in-process simulator, same maze, agents, trials, seed, in the same benchmark run. "
+        "Each agent also makes 100 hypothetical steps after every real step in both.", "",
+        "| agents | fleet real steps | fleet wall | fleet steps/s | start-up | run_fleet steps "
+        "| run_fleet steps/s | ratio |", "|---|---|---|---|---|---|---|---|",
+    ]
+    for n, f, s in rows:
+        lines.append(f"| {n} | {f['steps']} | {f['wall_s']:.2f} s | {f['steps_per_s']:.0f} | "
+                     f"{f['startup_s']:.1f} s | {s['steps']} | {s['steps_per_s']:.0f} | "
+                     f"{s['steps_per_s'] / f['steps_per_s']:.1f}x |")
+    lines += ["", "The fleet's rate is bound by the round trip and, beyond 2 agents, by 2 cores "
+              "shared among N learners, central and the router; `run_fleet` needs no network and "
+              "no processes. Measured apart (profiling one agent): its step query costs a median "
+              "0.6 ms but a mean 1.5 ms with planning 100, because router, central and the "
+              "learner share 2 cores (the p99 tail above); the rest of a real step is Python "
+              "bookkeeping of the agent loop (observe, publish, progress). The step counts "
+              "differ because the distributed agents are "
+              "asynchronous (they meet each other in other places than in lock-step rounds).", ""]
+    OUT.write_text("\n".join(lines), encoding="utf-8")
+    print(f"wrote {OUT}")
+    return 0
+
+
+def _zenoh_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("eclipse-zenoh")
+    except Exception:
+        return "unknown"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,495 @@
+"""The central process: step service, arbitration, start cells, fleet monitor (SPEC §1, §6, §8).
+
+``dynafleet central --executor grid --maze FILE`` answers every agent's real step with
+``moved`` / ``obstacle`` / ``blocked``, the resulting cell and whether it is the goal. The grid
+executor answers instantly from the maze; conflicts go through :func:`central.arbitration.arbitrate`
+with rank = agent id when the preset's escape rule is ``retreat`` and no ranks for ``paper``.
+
+Exactly once: every step carries ``(agent, seq)``. Central executes ``seq == last + 1`` from the
+cell it has on record, replays its stored answer for ``seq == last`` (a retry after a lost reply)
+and refuses anything else, telling the agent what it has on record. Every executed step, join,
+leave and freed cell is appended to a journal file (flushed per line); a restarted central replays
+the journal and continues where it was, so no step is lost or done twice.
+
+Agents never read the maze: they ask central (``hello``) for the grid size and their start cell.
+The monitor watches each agent's liveliness token and takes a dead agent off the floor after a
+grace period; an agent that has finished its trials leaves the floor itself. ``status`` answers
+per-agent leg, counters and central's own counters. Every received message is validated
+(:mod:`fleet.messages`); a bad one is counted and dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any
+
+from central.arbitration import Request, arbitrate
+from fleet import messages as m
+from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
+from fleet.grid import Cell, Outcome, step_cell
+from fleet.learner import PRESETS, BlockReason
+from fleet.maze import Maze, MazeError, load_maze
+
+
+@dataclass(frozen=True)
+class CentralConfig:
+    """Everything one central process needs."""
+
+    maze: Path
+    """Maze file of the grid executor (only central reads it)."""
+    fleet: str = "dynafleet"
+    """Fleet name: the key prefix ``dynafleet/<fleet>/``."""
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    """Router endpoints to connect to."""
+    zenoh_config: Path | None = None
+    """A zenoh JSON5 file merged under the defaults (credentials, TLS, ...)."""
+    preset: str = "default"
+    """Learner preset of the fleet: its escape rule decides the arbitration ranks."""
+    agents: int | None = None
+    """Fleet size; default: the number of starts in the maze."""
+    journal: Path | None = None
+    """Exactly-once journal; replayed at start when it exists."""
+    grace_s: float = 1.0
+    """A dead agent's cell is freed this long after its liveliness token went away."""
+    executor: str = "grid"
+    status_file: Path | None = None
+    """Final status written here (JSON) at exit."""
+    lease_ms: int = 2000
+
+    def __post_init__(self) -> None:
+        m.check_fleet(self.fleet)
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.executor != "grid":
+            raise ValueError(f"central's executor {self.executor!r} is not available here; "
+                             f"use --executor grid")
+        if not 0.0 <= self.grace_s <= 3600.0:
+            raise ValueError(f"grace_s must be in [0, 3600], got {self.grace_s}")
+
+
+@dataclass
+class AgentRecord:
+    """What central knows of one agent."""
+
+    start: Cell
+    cell: Cell
+    last_seq: int = 0
+    last_reply: m.StepReply | None = None
+    on_floor: bool = False
+    finished: bool = False
+    joined: bool = False
+    executed: int = 0
+    replayed: int = 0
+    refused: int = 0
+    freed: int = 0
+    progress: dict[str, Any] = field(default_factory=dict)
+
+
+class StepService:
+    """Central's state machine, free of zenoh: hello, step, leave, free, status, journal."""
+
+    def __init__(self, maze: Maze, agents: int, rank: dict[int, int] | None,
+                 journal: Path | None = None) -> None:
+        if not 1 <= agents <= len(maze.starts):
+            raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {agents}")
+        self.maze = maze
+        self.n_agents = agents
+        self.rank = rank
+        self.records = {k: AgentRecord(maze.starts[k], maze.starts[k]) for k in range(agents)}
+        self.lock = threading.Lock()
+        self.counters: dict[str, int] = {"executed": 0, "replayed": 0, "refused": 0,
+                                         "journal_replayed": 0}
+        self._journal: IO[str] | None = None
+        if journal is not None:
+            if journal.exists():
+                self._replay(journal)
+            self._journal = open(journal, "a", encoding="utf-8")  # noqa: SIM115
+
+    # -- journal --------------------------------------------------------------------------------
+    def _log(self, entry: dict[str, Any]) -> None:
+        if self._journal is not None:
+            self._journal.write(json.dumps(entry, separators=(",", ":")) + "\n")
+            self._journal.flush()  # in the OS before the answer leaves: survives kill -9
+
+    def _replay(self, path: Path) -> None:
+        for line in path.read_text(encoding="utf-8").splitlines():
+            try:
+                e = json.loads(line)
+                rec = self.records[int(e["a"])]
+            except (ValueError, KeyError, TypeError):
+                continue  # a torn last line of a crash: that step was never answered
+            kind = e.get("e")
+            if kind == "step":
+                reply = m.StepReply(m.CENTRAL_ID, int(e["q"]), int(e["a"]), int(e["o"]),
+                                    (int(e["c"][0]), int(e["c"][1])), bool(e["g"]), int(e["r"]),
+                                    bool(e["y"]))
+                rec.cell, rec.last_seq, rec.last_reply = reply.cell, reply.seq, reply
+                rec.executed += 1
+                self.counters["executed"] += 1
+                self.counters["journal_replayed"] += 1
+            elif kind == "join":
+                rec.cell = (int(e["c"][0]), int(e["c"][1]))
+                rec.last_seq = max(rec.last_seq, int(e.get("q", 0)))
+                rec.on_floor, rec.joined, rec.finished = True, True, False
+            elif kind == "leave":
+                rec.on_floor, rec.finished = False, True
+            elif kind == "free":
+                rec.on_floor = False
+                rec.freed += 1
+
+    def close(self) -> None:
+        if self._journal is not None:
+            self._journal.close()
+            self._journal = None
+
+    # -- requests -------------------------------------------------------------------------------
+    def hello(self, msg: m.Hello) -> m.Assign:
+        with self.lock:
+            rec = self.records[msg.sender]
+            if (msg.resume and msg.seq > rec.last_seq and msg.cell != (-1, -1)
+                    and not self.maze.is_obstacle(msg.cell)):
+                # Central lost its record (no journal): take the agent's checkpoint as truth.
+                rec.cell, rec.last_seq, rec.last_reply = msg.cell, msg.seq, None
+            rec.on_floor, rec.joined, rec.finished = True, True, False
+            self._log({"e": "join", "a": msg.sender, "c": list(rec.cell), "q": rec.last_seq})
+            return m.Assign(m.CENTRAL_ID, msg.seq, msg.sender, self.maze.rows, self.maze.cols,
+                            rec.start, rec.cell, rec.last_seq, self.n_agents)
+
+    def _refuse(self, rec: AgentRecord, k: int, seq: int, status: str) -> m.StepReply:
+        rec.refused += 1
+        self.counters["refused"] += 1
+        return m.StepReply(m.CENTRAL_ID, seq, k, int(Outcome.BLOCKED), rec.cell, False,
+                           int(BlockReason.ROBOT_AHEAD), True, status, rec.last_seq)
+
+    def step(self, msg: m.StepRequest) -> m.StepReply:
+        k = msg.sender
+        with self.lock:
+            rec = self.records[k]
+            if not rec.joined:
+                return self._refuse(rec, k, msg.seq, "unknown_agent")
+            if msg.seq == rec.last_seq and rec.last_reply is not None:
+                rec.replayed += 1
+                self.counters["replayed"] += 1
+                return rec.last_reply
+            if msg.seq != rec.last_seq + 1:
+                return self._refuse(rec, k, msg.seq, "stale")
+            if msg.cell != rec.cell:
+                return self._refuse(rec, k, msg.seq, "wrong_cell")
+            if not rec.on_floor:  # freed while it hung, or told to leave by someone else
+                rec.on_floor, rec.finished = True, False
+                self._log({"e": "join", "a": k, "c": list(rec.cell), "q": rec.last_seq})
+            target = step_cell(rec.cell, msg.action)
+            reason, must_yield, is_goal = BlockReason.ROBOT_AHEAD, True, False
+            if self.maze.is_obstacle(target):
+                outcome, cell = Outcome.OBSTACLE, rec.cell
+            else:
+                positions = {j: r.cell for j, r in self.records.items() if r.on_floor}
+                v = arbitrate([Request(k, rec.cell, target)], positions, rank=self.rank)[k]
+                if v.granted:
+                    outcome, cell, is_goal = Outcome.MOVED, target, target == self.maze.goal
+                else:
+                    assert v.reason is not None
+                    outcome, cell = Outcome.BLOCKED, rec.cell
+                    reason, must_yield = v.reason, v.must_yield
+            reply = m.StepReply(m.CENTRAL_ID, msg.seq, k, int(outcome), cell, is_goal,
+                                int(reason), must_yield)
+            self._log({"e": "step", "a": k, "q": msg.seq, "o": int(outcome), "c": list(cell),
+                       "g": is_goal, "r": int(reason), "y": must_yield})
+            rec.cell, rec.last_seq, rec.last_reply = cell, msg.seq, reply
+            rec.executed += 1
+            self.counters["executed"] += 1
+            return reply
+
+    def leave(self, k: int) -> None:
+        with self.lock:
+            rec = self.records[k]
+            if rec.on_floor or not rec.finished:
+                rec.on_floor, rec.finished = False, True
+                self._log({"e": "leave", "a": k})
+
+    def free(self, k: int) -> bool:
+        """Take a dead agent off the floor (its record stays, for a resumed agent)."""
+        with self.lock:
+            rec = self.records[k]
+            if not rec.on_floor:
+                return False
+            rec.on_floor = False
+            rec.freed += 1
+            self._log({"e": "free", "a": k})
+            return True
+
+    def on_floor(self) -> list[int]:
+        with self.lock:
+            return [k for k, r in self.records.items() if r.on_floor]
+
+    def set_progress(self, k: int, progress: dict[str, Any]) -> None:
+        with self.lock:
+            self.records[k].progress = progress
+
+    def status(self, rejected: dict[str, int], alive: set[int]) -> dict[str, Any]:
+        with self.lock:
+            agents = {}
+            for k, r in self.records.items():
+                agents[k] = {"cell": list(r.cell), "start": list(r.start), "on_floor": r.on_floor,
+                             "finished": r.finished, "joined": r.joined, "alive": k in alive,
+                             "last_seq": r.last_seq, "executed": r.executed,
+                             "replayed": r.replayed, "refused": r.refused, "freed": r.freed,
+                             "legs_done": int(r.progress.get("legs_done", 0)),
+                             "leg_steps": int(r.progress.get("leg_steps", 0)),
+                             "progress": r.progress}
+            counters = dict(self.counters)
+            counters.update({f"rejected_{k}": v for k, v in rejected.items()})
+            counters["rejected"] = sum(rejected.values())
+            return {"agents": agents, "counters": counters}
+
+
+def rank_for(preset: str, agents: int) -> dict[int, int] | None:
+    """Rank = agent id for the ``retreat`` escape rule; none for the paper's rule."""
+    return None if PRESETS[preset].escape == "paper" else {k: k for k in range(agents)}
+
+
+class CentralNode:
+    """The zenoh side of central: queryables, subscribers, liveliness monitor."""
+
+    def __init__(self, config: CentralConfig, session: Any, service: StepService) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        self.config = config
+        self.session = session
+        self.service = service
+        self.rejections = m.Rejections()
+        self.fleet = config.fleet
+        self.alive: set[int] = set()
+        self.dead_since: dict[int, float] = {}
+        self._alive_lock = threading.Lock()
+        self._status_seq = 0
+        self.shape = (service.maze.rows, service.maze.cols)
+        f = config.fleet
+        self._decls = [
+            session.declare_queryable(m.key_step(f), self._guard(self._on_step)),
+            session.declare_queryable(m.key_hello(f), self._guard(self._on_hello)),
+            session.declare_queryable(m.key_leave(f), self._guard(self._on_leave)),
+            session.declare_queryable(m.key_status(f), self._guard(self._on_status)),
+            session.declare_subscriber(m.key_progress(f), self._on_progress),
+            session.liveliness().declare_subscriber(m.key_alive_agent(f), self._on_alive,
+                                                    history=True),
+        ]
+        self._token = session.liveliness().declare_token(m.key_alive_central(f))
+
+    # -- callbacks (no blocking, no zenoh calls besides the reply) ------------------------------
+    def _guard(self, handler: Callable[[Any], bytes | None]) -> Callable[[Any], None]:
+        def cb(query: Any) -> None:
+            try:
+                out = handler(query)
+                if out is not None:
+                    query.reply(query.key_expr, out)
+            except m.Rejected as exc:
+                self.rejections.count(exc.reason)
+            except Exception as exc:  # never let a query take central down
+                self.rejections.count("internal")
+                print(f"central: error answering {query.key_expr}: {exc!r}", file=sys.stderr)
+            finally:
+                query.drop()
+        return cb
+
+    def _payload(self, query: Any) -> bytes:
+        p = query.payload
+        if p is None:
+            raise m.Rejected("malformed", "query without payload")
+        return bytes(p.to_bytes())
+
+    def _decode_keyed(self, query: Any, expect: type) -> m.Message:
+        k = m.agent_of_key(str(query.key_expr))
+        if k is None or k >= self.service.n_agents:
+            raise m.Rejected("unknown_sender", str(query.key_expr))
+        msg = m.decode(self._payload(query), expect, shape=self.shape,
+                       agents=self.service.n_agents)
+        if msg.sender != k:
+            raise m.Rejected("sender_mismatch", f"key says {k}, message says {msg.sender}")
+        return msg
+
+    def _on_step(self, query: Any) -> bytes:
+        msg = self._decode_keyed(query, m.StepRequest)
+        assert isinstance(msg, m.StepRequest)
+        return m.encode(self.service.step(msg))
+
+    def _on_hello(self, query: Any) -> bytes:
+        msg = self._decode_keyed(query, m.Hello)
+        assert isinstance(msg, m.Hello)
+        return m.encode(self.service.hello(msg))
+
+    def _on_leave(self, query: Any) -> bytes:
+        msg = self._decode_keyed(query, m.Leave)
+        self.service.leave(msg.sender)
+        return m.encode(m.Ack(m.CENTRAL_ID, msg.seq, msg.sender))
+
+    def _on_status(self, query: Any) -> bytes:
+        p = query.payload
+        if p is not None and len(p.to_bytes()) > 0:
+            m.decode(bytes(p.to_bytes()), m.StatusRequest, agents=self.service.n_agents)
+        with self._alive_lock:
+            alive = set(self.alive)
+        st = self.service.status(self.rejections.snapshot(), alive)
+        self._status_seq += 1
+        return m.encode(m.Status(m.CENTRAL_ID, self._status_seq, st["agents"], st["counters"]))
+
+    def _on_progress(self, sample: Any) -> None:
+        try:
+            k = m.agent_of_key(str(sample.key_expr))
+            if k is None or k >= self.service.n_agents:
+                raise m.Rejected("unknown_sender", str(sample.key_expr))
+            msg = m.decode(bytes(sample.payload.to_bytes()), m.Progress, shape=self.shape,
+                           agents=self.service.n_agents)
+            if msg.sender != k:
+                raise m.Rejected("sender_mismatch", f"key says {k}, message says {msg.sender}")
+            assert isinstance(msg, m.Progress)
+            d = asdict(msg)
+            d["cell"] = list(msg.cell)
+            self.service.set_progress(k, d)
+        except m.Rejected as exc:
+            self.rejections.count(exc.reason)
+        except Exception:
+            self.rejections.count("internal")
+
+    def _on_alive(self, sample: Any) -> None:
+        k = m.agent_of_key(str(sample.key_expr))
+        if k is None:
+            return
+        with self._alive_lock:
+            if sample.kind == self._zenoh.SampleKind.PUT:
+                self.alive.add(k)
+                self.dead_since.pop(k, None)
+            else:
+                self.alive.discard(k)
+                self.dead_since.setdefault(k, time.monotonic())
+
+    # -- monitor --------------------------------------------------------------------------------
+    def sweep(self, started: float) -> list[int]:
+        """Free the cells of agents on the floor whose token has been gone for the grace period."""
+        now = time.monotonic()
+        freed = []
+        for k in self.service.on_floor():
+            with self._alive_lock:
+                if k in self.alive:
+                    continue
+                since = self.dead_since.setdefault(k, max(started, now))
+            if now - since >= self.config.grace_s and self.service.free(k):
+                freed.append(k)
+        return freed
+
+    def close(self) -> None:
+        for d in self._decls:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+
+
+def main(config: CentralConfig, stop: threading.Event | None = None,
+         install_signals: bool = True) -> int:
+    """Run central until SIGTERM/SIGINT (or ``stop`` is set). Returns the exit code."""
+    import zenoh
+
+    from fleet.transport import client_config
+
+    maze = load_maze(config.maze)
+    agents = config.agents if config.agents is not None else len(maze.starts)
+    service = StepService(maze, agents, rank_for(config.preset, agents), config.journal)
+    stop = stop or threading.Event()
+    if install_signals:
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            stop.set()
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
+    node: CentralNode | None = None
+
+    def write_status() -> None:
+        if config.status_file is not None:
+            alive = node.alive if node is not None else set()
+            rej = node.rejections.snapshot() if node is not None else {}
+            st = service.status(rej, alive)
+            tmp = config.status_file.with_suffix(".tmp")
+            tmp.write_text(json.dumps(st, indent=1, default=str), encoding="utf-8")
+            tmp.replace(config.status_file)
+
+    try:
+        with zenoh.open(conf) as session:
+            node = CentralNode(config, session, service)
+            print(f"central: fleet {config.fleet!r}, maze {maze.name} {maze.rows}x{maze.cols}, "
+                  f"{agents} agents, journal replayed "
+                  f"{service.counters['journal_replayed']} steps", flush=True)
+            started = time.monotonic()
+            while not stop.wait(0.05):
+                for k in node.sweep(started):
+                    print(f"central: agent {k} is gone, its cell is free", flush=True)
+            node.close()
+            write_status()
+            service.close()
+            if install_signals:  # journal and status are on disk: never hang in close
+                exit_watchdog(0, CLOSE_TIMEOUT_S)
+    finally:
+        service.close()
+    return 0
+
+
+def query_status(session: Any, fleet: str, timeout_s: float = 2.0) -> m.Status | None:
+    """Ask central for its status; None when no central answered."""
+    payload = m.encode(m.StatusRequest(m.CENTRAL_ID, 0))
+    for reply in session.get(m.key_status(fleet), payload=payload, timeout=timeout_s):
+        if reply.ok is None:
+            continue
+        try:
+            msg = m.decode(bytes(reply.ok.payload.to_bytes()), m.Status,
+                           max_bytes=m.MAX_STATUS_BYTES)
+        except m.Rejected:
+            continue
+        assert isinstance(msg, m.Status)
+        return msg
+    return None
+
+
+def cli_main(argv: list[str]) -> int:
+    from fleet.cli import UsageError
+    from fleet.cliutil import Parser, non_negative_int
+    from fleet.transport import check_endpoint
+
+    p = Parser(prog="dynafleet central", description="The central process (grid executor).")
+    p.add_argument("--maze", required=True, help="maze file")
+    p.add_argument("--executor", default="grid", choices=["grid"])
+    p.add_argument("--fleet", default="dynafleet", help="fleet name (key prefix)")
+    p.add_argument("--router", action="append", default=None,
+                   help="router endpoint to connect to (repeatable), default tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-config", default=None, help="zenoh JSON5 config file to merge")
+    p.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    p.add_argument("--agents", type=non_negative_int, default=None)
+    p.add_argument("--journal", default=None, help="exactly-once journal file")
+    p.add_argument("--grace", type=float, default=1.0, help="seconds before freeing a dead "
+                   "agent's cell")
+    p.add_argument("--status-file", default=None)
+    a = p.parse_args(argv)
+    try:
+        connect = tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"]))
+        config = CentralConfig(
+            maze=Path(a.maze), fleet=a.fleet, connect=connect,
+            zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, preset=a.preset,
+            agents=a.agents or None, journal=Path(a.journal) if a.journal else None,
+            grace_s=a.grace, status_file=Path(a.status_file) if a.status_file else None)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if not Path(a.maze).exists():
+        raise MazeError(f"{a.maze}: no such maze file")
+    return main(config)

@@ -1,0 +1,10 @@
+# The dynafleet image for central and agents (the router uses eclipse/zenoh).
+FROM python:3.11-slim
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY fleet ./fleet
+COPY central ./central
+COPY simworld ./simworld
+COPY mazes ./mazes
+COPY deploy ./deploy
+RUN pip install --no-cache-dir .

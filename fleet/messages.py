@@ -1,0 +1,492 @@
+"""The fleet's wire format and key expressions, in one module (SPEC §8, §5, §6).
+
+Every message is a frozen dataclass, encoded as a msgpack map with a schema version ``v``, a type
+tag ``t``, a sender id ``s`` and a sequence number ``q``. Every message received from the network
+goes through :func:`decode`, which checks size, encoding, version, type, every field's type and
+range, cells inside the grid and finite numbers; a bad message raises :class:`Rejected` with a
+reason, which the receiver counts in its :class:`Rejections` and drops. Nothing that fails here
+ever reaches a table.
+
+All key expressions live under ``dynafleet/<fleet>/...`` and are built only by the functions
+below, so two fleets on one network never mix.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, ClassVar
+
+import msgpack
+
+SCHEMA_VERSION = 1
+#: Largest message accepted on any fleet key, in bytes (a policy value is about 40).
+MAX_MESSAGE_BYTES = 4096
+#: Status replies carry one record per agent and are larger.
+MAX_STATUS_BYTES = 1 << 20
+#: Ids an agent may have (the maze format numbers at most 10, ``S`` cells may add more).
+MAX_AGENTS = 1024
+#: The sender id central uses.
+CENTRAL_ID = -1
+MAX_SEQ = (1 << 63) - 1
+MAX_SIDE = 1000
+
+_FLEET_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+# -- rejection bookkeeping ----------------------------------------------------------------------
+
+class Rejected(ValueError):
+    """A received message failed validation; ``reason`` is the counter it goes to."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+REASONS = ("too_large", "malformed", "not_a_map", "version", "unknown_type", "wrong_type",
+           "bad_field", "out_of_range", "off_grid", "non_finite", "sender_mismatch",
+           "own_sender", "unknown_sender", "duplicate", "stale_seq", "wrong_cell", "overflow")
+
+
+class Rejections:
+    """Per-reason counters of dropped messages; thread-safe (callbacks run on zenoh threads)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+
+    def count(self, reason: str) -> None:
+        with self._lock:
+            self.counts[reason] = self.counts.get(reason, 0) + 1
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self.counts)
+
+    def load(self, counts: Mapping[str, int]) -> None:
+        with self._lock:
+            self.counts = {str(k): int(v) for k, v in counts.items()}
+
+
+class SeenWindow:
+    """Recently seen ``(sender, seq)`` pairs, to drop duplicated deliveries (bounded memory)."""
+
+    def __init__(self, size: int = 4096) -> None:
+        self.size = size
+        self._order: dict[int, deque[int]] = {}
+        self._seen: dict[int, set[int]] = {}
+
+    def check_and_add(self, sender: int, seq: int) -> bool:
+        """True when ``(sender, seq)`` is new (and remember it), False for a duplicate."""
+        seen = self._seen.setdefault(sender, set())
+        if seq in seen:
+            return False
+        order = self._order.setdefault(sender, deque())
+        order.append(seq)
+        seen.add(seq)
+        if len(order) > self.size:
+            seen.discard(order.popleft())
+        return True
+
+
+# -- messages -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Hello:
+    """agent -> central: who am I, and (on resume) where my checkpoint says I am."""
+
+    TAG: ClassVar[str] = "hello"
+    sender: int
+    seq: int
+    resume: bool = False
+    cell: tuple[int, int] = (-1, -1)
+
+
+@dataclass(frozen=True)
+class Assign:
+    """central -> agent: the grid size, the agent's start and what central knows of it."""
+
+    TAG: ClassVar[str] = "assign"
+    sender: int
+    seq: int
+    agent: int
+    rows: int
+    cols: int
+    start: tuple[int, int]
+    cell: tuple[int, int]
+    last_seq: int
+    agents: int
+
+
+@dataclass(frozen=True)
+class StepRequest:
+    """agent -> central: execute ``action`` from ``cell``; ``seq`` makes it exactly-once."""
+
+    TAG: ClassVar[str] = "step"
+    sender: int
+    seq: int
+    cell: tuple[int, int]
+    action: int
+
+
+@dataclass(frozen=True)
+class StepReply:
+    """central -> agent: the outcome (grid.Outcome) of step ``seq`` and the resulting cell.
+
+    ``status`` is ``ok`` or a refusal (``stale``, ``wrong_cell``, ``unknown_agent``,
+    ``off_floor``); a refusal carries central's record in ``cell`` and ``last_seq``.
+    """
+
+    TAG: ClassVar[str] = "result"
+    sender: int
+    seq: int
+    agent: int
+    outcome: int
+    cell: tuple[int, int]
+    is_goal: bool
+    reason: int
+    must_yield: bool
+    status: str = "ok"
+    last_seq: int = 0
+
+
+@dataclass(frozen=True)
+class Leave:
+    """agent -> central: I finished my trials, take me off the floor."""
+
+    TAG: ClassVar[str] = "leave"
+    sender: int
+    seq: int
+
+
+@dataclass(frozen=True)
+class Ack:
+    TAG: ClassVar[str] = "ack"
+    sender: int
+    seq: int
+    agent: int
+
+
+@dataclass(frozen=True)
+class DiscoveryMsg:
+    """An obstacle (kind 0) or the goal (kind 1) found by a real step (SPEC §5)."""
+
+    TAG: ClassVar[str] = "disc"
+    sender: int
+    seq: int
+    cell: tuple[int, int]
+    kind: int
+
+
+@dataclass(frozen=True)
+class ValueMsg:
+    """The policy value ``w[cell, action]`` of a real transition, outward frame (SPEC §5)."""
+
+    TAG: ClassVar[str] = "value"
+    sender: int
+    seq: int
+    cell: tuple[int, int]
+    action: int
+    value: float
+
+
+@dataclass(frozen=True)
+class Progress:
+    """agent -> anyone: where it is in its trials (for the monitor and the live display)."""
+
+    TAG: ClassVar[str] = "progress"
+    sender: int
+    seq: int
+    legs_done: int
+    trials: int
+    leg_steps: int
+    total_steps: int
+    step_seq: int
+    cell: tuple[int, int]
+    paused: bool
+    finished: bool
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StatusRequest:
+    TAG: ClassVar[str] = "status?"
+    sender: int
+    seq: int
+
+
+@dataclass(frozen=True)
+class Status:
+    """central -> anyone: per-agent records (leg, counters) and central's own counters."""
+
+    TAG: ClassVar[str] = "status"
+    sender: int
+    seq: int
+    agents: dict[int, dict[str, Any]]
+    counters: dict[str, int]
+
+
+Message = (Hello | Assign | StepRequest | StepReply | Leave | Ack | DiscoveryMsg | ValueMsg
+           | Progress | StatusRequest | Status)
+_TYPES: dict[str, type] = {c.TAG: c for c in (Hello, Assign, StepRequest, StepReply, Leave, Ack,
+                                               DiscoveryMsg, ValueMsg, Progress,
+                                               StatusRequest, Status)}
+_SHORT = {"sender": "s", "seq": "q"}
+
+
+def encode(msg: Message) -> bytes:
+    """msgpack bytes of ``msg`` (``v``, ``t``, ``s``, ``q`` and the message's own fields)."""
+    d: dict[str, Any] = {"v": SCHEMA_VERSION, "t": type(msg).TAG}
+    for f in fields(msg):
+        v = getattr(msg, f.name)
+        d[_SHORT.get(f.name, f.name)] = list(v) if isinstance(v, tuple) else v
+    return msgpack.packb(d, use_bin_type=True)
+
+
+# -- validation ---------------------------------------------------------------------------------
+
+def _int(d: Mapping[str, Any], k: str, lo: int, hi: int) -> int:
+    if k not in d:
+        raise Rejected("bad_field", f"missing {k!r}")
+    v = d[k]
+    if type(v) is not int:
+        raise Rejected("bad_field", f"{k!r} is not an integer: {v!r:.40}")
+    if not lo <= v <= hi:
+        raise Rejected("out_of_range", f"{k!r}={v} not in {lo}..{hi}")
+    return v
+
+
+def _bool(d: Mapping[str, Any], k: str) -> bool:
+    v = d.get(k)
+    if type(v) is not bool:
+        raise Rejected("bad_field", f"{k!r} is not a bool: {v!r:.40}")
+    return v
+
+
+def _float(d: Mapping[str, Any], k: str, bound: float) -> float:
+    v = d.get(k)
+    if type(v) not in (int, float):
+        raise Rejected("bad_field", f"{k!r} is not a number: {v!r:.40}")
+    x = float(v)  # type: ignore[arg-type]
+    if not math.isfinite(x):
+        raise Rejected("non_finite", f"{k!r}={x}")
+    if abs(x) > bound:
+        raise Rejected("out_of_range", f"{k!r}={x} beyond +-{bound}")
+    return x
+
+
+def _str(d: Mapping[str, Any], k: str, allowed: tuple[str, ...]) -> str:
+    v = d.get(k)
+    if type(v) is not str or v not in allowed:
+        raise Rejected("bad_field", f"{k!r}={v!r:.40} not one of {allowed}")
+    return v
+
+
+def _cell(d: Mapping[str, Any], k: str, shape: tuple[int, int] | None,
+          allow_none: bool = False) -> tuple[int, int]:
+    v = d.get(k)
+    if not isinstance(v, list | tuple) or len(v) != 2 or any(type(x) is not int for x in v):
+        raise Rejected("bad_field", f"{k!r} is not a [row, col] pair: {v!r:.40}")
+    r, c = int(v[0]), int(v[1])
+    if allow_none and (r, c) == (-1, -1):
+        return (r, c)
+    rows, cols = shape if shape is not None else (MAX_SIDE, MAX_SIDE)
+    if not (0 <= r < rows and 0 <= c < cols):
+        raise Rejected("off_grid", f"{k!r}=({r}, {c}) outside {rows}x{cols}")
+    return (r, c)
+
+
+def _counters(d: Mapping[str, Any], k: str) -> dict[str, int]:
+    v = d.get(k)
+    if not isinstance(v, dict) or len(v) > 64:
+        raise Rejected("bad_field", f"{k!r} is not a small map")
+    out: dict[str, int] = {}
+    for kk, vv in v.items():
+        if type(kk) is not str or len(kk) > 64 or type(vv) is not int or not 0 <= vv <= MAX_SEQ:
+            raise Rejected("bad_field", f"{k!r} has a bad entry")
+        out[kk] = vv
+    return out
+
+
+def decode(data: bytes | bytearray, expect: type | tuple[type, ...] | None = None, *,
+           shape: tuple[int, int] | None = None, agents: int = MAX_AGENTS,
+           max_bytes: int = MAX_MESSAGE_BYTES) -> Message:
+    """Validate and decode one received message; raises :class:`Rejected` with a reason.
+
+    ``expect`` restricts the accepted message types (a key carries one kind of message);
+    ``shape`` is the grid (rows, cols) that every cell must lie in; ``agents`` the fleet size
+    that every agent id must be below.
+    """
+    if len(data) > max_bytes:
+        raise Rejected("too_large", f"{len(data)} bytes > {max_bytes}")
+    try:
+        d = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False, use_list=True,
+                            max_str_len=max_bytes, max_bin_len=max_bytes,
+                            max_array_len=max_bytes, max_map_len=max_bytes, max_ext_len=0)
+    except Exception as exc:  # any malformed input: ExtraData, FormatError, ValueError, ...
+        raise Rejected("malformed", type(exc).__name__) from None
+    if not isinstance(d, dict):
+        raise Rejected("not_a_map", type(d).__name__)
+    if d.get("v") != SCHEMA_VERSION or type(d.get("v")) is not int:
+        raise Rejected("version", f"{d.get('v')!r:.20}")
+    tag = d.get("t")
+    cls = _TYPES.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        raise Rejected("unknown_type", f"{tag!r:.20}")
+    if expect is not None and not issubclass(cls, expect):
+        raise Rejected("wrong_type", f"{tag!r} where {expect} expected")
+    sender = _int(d, "s", CENTRAL_ID, agents - 1)
+    seq = _int(d, "q", 0, MAX_SEQ)
+    aid = (0, agents - 1)
+    msg: Message
+    if cls is Hello:
+        msg = Hello(sender, seq, _bool(d, "resume"), _cell(d, "cell", shape, allow_none=True))
+    elif cls is Assign:
+        rows = _int(d, "rows", 1, MAX_SIDE)
+        cols = _int(d, "cols", 1, MAX_SIDE)
+        grid = (rows, cols)
+        msg = Assign(sender, seq, _int(d, "agent", *aid), rows, cols, _cell(d, "start", grid),
+                     _cell(d, "cell", grid), _int(d, "last_seq", 0, MAX_SEQ),
+                     _int(d, "agents", 1, MAX_AGENTS))
+    elif cls is StepRequest:
+        msg = StepRequest(sender, seq, _cell(d, "cell", shape), _int(d, "action", 0, 3))
+    elif cls is StepReply:
+        msg = StepReply(sender, seq, _int(d, "agent", *aid), _int(d, "outcome", 0, 2),
+                        _cell(d, "cell", shape), _bool(d, "is_goal"), _int(d, "reason", 0, 2),
+                        _bool(d, "must_yield"),
+                        _str(d, "status", ("ok", "stale", "wrong_cell", "unknown_agent",
+                                           "off_floor")),
+                        _int(d, "last_seq", 0, MAX_SEQ))
+    elif cls is Leave:
+        msg = Leave(sender, seq)
+    elif cls is Ack:
+        msg = Ack(sender, seq, _int(d, "agent", *aid))
+    elif cls is DiscoveryMsg:
+        msg = DiscoveryMsg(sender, seq, _cell(d, "cell", shape), _int(d, "kind", 0, 1))
+    elif cls is ValueMsg:
+        msg = ValueMsg(sender, seq, _cell(d, "cell", shape), _int(d, "action", 0, 3),
+                       _float(d, "value", 1e12))
+    elif cls is Progress:
+        msg = Progress(sender, seq, _int(d, "legs_done", 0, MAX_SEQ),
+                       _int(d, "trials", 0, MAX_SEQ), _int(d, "leg_steps", 0, MAX_SEQ),
+                       _int(d, "total_steps", 0, MAX_SEQ), _int(d, "step_seq", 0, MAX_SEQ),
+                       _cell(d, "cell", shape, allow_none=True), _bool(d, "paused"),
+                       _bool(d, "finished"), _counters(d, "counters"))
+    elif cls is StatusRequest:
+        msg = StatusRequest(sender, seq)
+    else:  # Status: informative only, never applied to a table; checked for shape
+        agents_map = d.get("agents")
+        counters = d.get("counters")
+        if not isinstance(agents_map, dict) or not isinstance(counters, dict):
+            raise Rejected("bad_field", "status needs 'agents' and 'counters' maps")
+        recs: dict[int, dict[str, Any]] = {}
+        for k, rec in agents_map.items():
+            if type(k) is not int or not isinstance(rec, dict):
+                raise Rejected("bad_field", "status agent records are keyed by id")
+            recs[k] = rec
+        msg = Status(sender, seq, recs, {str(k): v for k, v in counters.items()})
+    return msg
+
+
+def as_dict(msg: Message) -> dict[str, Any]:
+    return asdict(msg)
+
+
+# -- key expressions ----------------------------------------------------------------------------
+
+def check_fleet(fleet: str) -> str:
+    """The fleet name, or ValueError: 1-64 letters, digits, ``_`` or ``-`` (no key wildcards)."""
+    if not isinstance(fleet, str) or not _FLEET_RE.match(fleet):
+        raise ValueError(f"fleet name must be 1-64 of [A-Za-z0-9_-], got {fleet!r}")
+    return fleet
+
+
+def _root(fleet: str) -> str:
+    return f"dynafleet/{check_fleet(fleet)}"
+
+
+def _agent_seg(agent: int | None) -> str:
+    if agent is None:
+        return "*"
+    if type(agent) is not int or not 0 <= agent < MAX_AGENTS:
+        raise ValueError(f"agent id must be in 0..{MAX_AGENTS - 1}, got {agent!r}")
+    return str(agent)
+
+
+def key_fleet_all(fleet: str) -> str:
+    """Every key of one fleet (for monitors and hostile-input tests)."""
+    return f"{_root(fleet)}/**"
+
+
+def key_step(fleet: str, agent: int | None = None) -> str:
+    """Step queries of ``agent`` (``None``: the wildcard central's queryable declares)."""
+    return f"{_root(fleet)}/central/step/{_agent_seg(agent)}"
+
+
+def key_hello(fleet: str, agent: int | None = None) -> str:
+    return f"{_root(fleet)}/central/hello/{_agent_seg(agent)}"
+
+
+def key_leave(fleet: str, agent: int | None = None) -> str:
+    return f"{_root(fleet)}/central/leave/{_agent_seg(agent)}"
+
+
+def key_status(fleet: str) -> str:
+    return f"{_root(fleet)}/central/status"
+
+
+def key_discovery(fleet: str, agent: int | None = None) -> str:
+    return f"{_root(fleet)}/coop/discovery/{_agent_seg(agent)}"
+
+
+def key_value(fleet: str, agent: int | None = None) -> str:
+    return f"{_root(fleet)}/coop/value/{_agent_seg(agent)}"
+
+
+def key_progress(fleet: str, agent: int | None = None) -> str:
+    return f"{_root(fleet)}/progress/{_agent_seg(agent)}"
+
+
+def key_alive_agent(fleet: str, agent: int | None = None) -> str:
+    """Liveliness token of an agent process."""
+    return f"{_root(fleet)}/alive/agent/{_agent_seg(agent)}"
+
+
+def key_alive_central(fleet: str) -> str:
+    return f"{_root(fleet)}/alive/central"
+
+
+def all_keys(fleet: str, agent: int) -> list[str]:
+    """One concrete key of every kind (hostile-input tests publish and query on all of them)."""
+    return [key_step(fleet, agent), key_hello(fleet, agent), key_leave(fleet, agent),
+            key_status(fleet), key_discovery(fleet, agent), key_value(fleet, agent),
+            key_progress(fleet, agent)]
+
+
+def agent_of_key(key: str) -> int | None:
+    """The agent id in the last segment of a per-agent key, or None when it is not one."""
+    last = str(key).rsplit("/", 1)[-1]
+    if not last.isdigit() or len(last) > 6:
+        return None
+    k = int(last)
+    return k if k < MAX_AGENTS else None
+
+
+__all__ = [
+    "CENTRAL_ID", "MAX_AGENTS", "MAX_MESSAGE_BYTES", "REASONS", "SCHEMA_VERSION", "Ack", "Assign",
+    "DiscoveryMsg", "Hello", "Leave", "Message", "Progress", "Rejected", "Rejections", "SeenWindow",
+    "Status", "StatusRequest", "StepReply", "StepRequest", "ValueMsg", "agent_of_key", "all_keys",
+    "as_dict", "check_fleet", "decode", "encode", "key_alive_agent", "key_alive_central",
+    "key_discovery", "key_fleet_all", "key_hello", "key_leave", "key_progress", "key_status",
+    "key_step", "key_value",
+]

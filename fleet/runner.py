@@ -1,0 +1,449 @@
+"""``dynafleet run``: the whole distributed fleet on one machine (SPEC §1, §8, §9).
+
+Starts an embedded zenoh router (a Python session in router mode on ``tcp/127.0.0.1:PORT``),
+one central process and N agent processes (fresh interpreters, never forked after a session
+exists), shows live progress per agent, and stops everything cleanly on Ctrl-C or when every
+agent has finished. An agent that finished its trials leaves the floor (central removes it from
+the occupancy), so it never blocks the others. Results: ``legs.csv`` and ``summary.json`` in the
+format of :mod:`fleet.results`, beside each process's log, result JSON, checkpoint and central's
+journal.
+
+:class:`Fleet` is the process supervisor; the multi-process tests and the benchmark use it to
+kill, restart and query single processes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from fleet import messages as m
+from fleet.agent_process import learner_config, leg_from_json
+from fleet.learner import PRESETS
+from fleet.maze import MazeError, load_maze, shortest_path_length
+from fleet.transport import (
+    DEFAULT_LEASE_MS,
+    check_endpoint,
+    client_config,
+    free_port,
+    router_config,
+    tcp_endpoint,
+)
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One distributed run."""
+
+    maze: Path
+    agents: int
+    trials: int
+    out: Path
+    executor: str = "grid"
+    loss: float = 0.0
+    """Drop probability of the cooperation channels (discovery and value)."""
+    delay_s: float = 0.0
+    duplicate: float = 0.0
+    step_loss: float = 0.0
+    """Drop probability of step requests and of their replies (exactly-once is kept)."""
+    seed: int = 0
+    run: int = 0
+    preset: str = "default"
+    planning: int | None = None
+    merge: str | None = None
+    share_free: bool | None = None
+    zenoh_config: Path | None = None
+    router: str | None = None
+    """Endpoint the embedded router listens on (default: a free port on 127.0.0.1)."""
+    external_router: bool = False
+    """Connect to an existing router at ``router`` instead of embedding one."""
+    fleet: str = "run"
+    checkpoint_every: int = 200
+    grace_s: float = 1.0
+    max_decisions_per_leg: int = 100_000
+    timeout_s: float | None = None
+    progress: bool = True
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def __post_init__(self) -> None:
+        m.check_fleet(self.fleet)
+        if self.executor != "grid":
+            raise ValueError(f"executor {self.executor!r} is not available; use grid")
+        if not 1 <= self.agents <= m.MAX_AGENTS:
+            raise ValueError(f"agents must be in 1..{m.MAX_AGENTS}, got {self.agents}")
+        if self.trials < 1:
+            raise ValueError(f"trials must be at least 1, got {self.trials}")
+        for name in ("loss", "duplicate"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v}")
+        if not 0.0 <= self.step_loss < 1.0:
+            raise ValueError(f"step loss must be in [0, 1), got {self.step_loss}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.external_router and self.router is None:
+            raise ValueError("an external router needs --router ENDPOINT")
+        if self.router is not None:
+            check_endpoint(self.router)
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+class Fleet:
+    """Supervisor of one fleet: router session, central and agent processes."""
+
+    def __init__(self, config: RunConfig) -> None:
+        self.config = config
+        self.endpoint = config.router or tcp_endpoint(free_port())
+        config.out.mkdir(parents=True, exist_ok=True)
+        self.session: Any = None
+        self.central: subprocess.Popen[bytes] | None = None
+        self.agents: dict[int, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self.progress: dict[int, m.Progress] = {}
+        self.rejections = m.Rejections()
+        self._central_alive = threading.Event()
+        self._decls: list[Any] = []
+        #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
+        self.prefix: list[str] = []
+
+    # -- files ------------------------------------------------------------------------------
+    def path(self, name: str) -> Path:
+        return self.config.out / name
+
+    def result_path(self, k: int) -> Path:
+        return self.path(f"agent_{k}.json")
+
+    def checkpoint_path(self, k: int) -> Path:
+        return self.path(f"agent_{k}.ckpt")
+
+    # -- zenoh ------------------------------------------------------------------------------
+    def open(self) -> None:
+        import zenoh
+
+        c = self.config
+        if c.external_router:
+            conf = client_config([self.endpoint], c.zenoh_config, c.lease_ms)
+        else:
+            conf = router_config([self.endpoint], c.zenoh_config, c.lease_ms)
+        self.session = zenoh.open(conf)
+        self._decls.append(self.session.declare_subscriber(m.key_progress(c.fleet),
+                                                           self._on_progress))
+        self._decls.append(self.session.liveliness().declare_subscriber(
+            m.key_alive_central(c.fleet), self._on_central, history=True))
+
+    def _on_progress(self, sample: Any) -> None:
+        try:
+            msg = m.decode(bytes(sample.payload.to_bytes()), m.Progress, agents=self.config.agents)
+            if m.agent_of_key(str(sample.key_expr)) != msg.sender:
+                raise m.Rejected("sender_mismatch")
+            assert isinstance(msg, m.Progress)
+            self.progress[msg.sender] = msg
+        except m.Rejected as exc:
+            self.rejections.count(exc.reason)
+
+    def _on_central(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._central_alive.set()
+        else:
+            self._central_alive.clear()
+
+    def wait_central(self, timeout_s: float = 30.0) -> bool:
+        return self._central_alive.wait(timeout_s)
+
+    def status(self, timeout_s: float = 2.0) -> m.Status | None:
+        from central.service import query_status
+
+        return query_status(self.session, self.config.fleet, timeout_s)
+
+    # -- processes --------------------------------------------------------------------------
+    def _spawn(self, args: list[str], log_name: str) -> subprocess.Popen[bytes]:
+        log = open(self.path(log_name), "ab")  # noqa: SIM115 (closed in close())
+        self._logs.append(log)
+        return subprocess.Popen([*self.prefix, sys.executable, "-m", "fleet.cli", *args],
+                                stdout=log,
+                                stderr=subprocess.STDOUT, env=_env(), cwd=str(REPO_ROOT),
+                                start_new_session=True)
+
+    def central_args(self) -> list[str]:
+        c = self.config
+        args = ["central", "--executor", c.executor, "--maze", str(c.maze), "--fleet", c.fleet,
+                "--router", self.endpoint, "--preset", c.preset, "--agents", str(c.agents),
+                "--journal", str(self.path("central.journal")), "--grace", str(c.grace_s),
+                "--status-file", str(self.path("central.json"))]
+        if c.zenoh_config is not None:
+            args += ["--zenoh-config", str(c.zenoh_config)]
+        return args
+
+    def agent_args(self, k: int, resume: bool = False) -> list[str]:
+        c = self.config
+        args = ["agent", "--id", str(k), "--trials", str(c.trials), "--fleet", c.fleet,
+                "--router", self.endpoint, "--preset", c.preset, "--seed", str(c.seed),
+                "--run", str(c.run), "--loss", str(c.loss), "--delay", str(c.delay_s),
+                "--duplicate", str(c.duplicate), "--step-loss", str(c.step_loss),
+                "--checkpoint", str(self.checkpoint_path(k)),
+                "--checkpoint-every", str(c.checkpoint_every),
+                "--result", str(self.result_path(k)),
+                "--max-decisions", str(c.max_decisions_per_leg)]
+        if c.planning is not None:
+            args += ["--planning", str(c.planning)]
+        if c.merge is not None:
+            args += ["--merge", c.merge]
+        if c.share_free:
+            args += ["--share-free"]
+        if c.zenoh_config is not None:
+            args += ["--zenoh-config", str(c.zenoh_config)]
+        if resume:
+            args += ["--resume"]
+        return args
+
+    def start_central(self) -> None:
+        self.central = self._spawn(self.central_args(), "central.log")
+
+    def start_agent(self, k: int, resume: bool = False) -> None:
+        self.agents[k] = self._spawn(self.agent_args(k, resume), f"agent_{k}.log")
+
+    def start(self) -> None:
+        self.open()
+        self.start_central()
+        for k in range(self.config.agents):
+            self.start_agent(k)
+
+    def signal_central(self, sig: int) -> None:
+        if self.central is not None and self.central.poll() is None:
+            self.central.send_signal(sig)
+
+    def signal_agent(self, k: int, sig: int) -> None:
+        p = self.agents.get(k)
+        if p is not None and p.poll() is None:
+            p.send_signal(sig)
+
+    def wait_agents(self, timeout_s: float | None = None,
+                    agents: list[int] | None = None) -> dict[int, int | None]:
+        """Wait until the given agents exited (or the timeout); their exit codes."""
+        ids = list(self.agents) if agents is None else agents
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        last_print = time.monotonic()
+        while True:
+            codes = {k: self.agents[k].poll() for k in ids}
+            if all(c is not None for c in codes.values()):
+                return codes
+            if deadline is not None and time.monotonic() > deadline:
+                return codes
+            if self.config.progress and time.monotonic() - last_print >= 1.0:
+                last_print = time.monotonic()
+                print(self.progress_line(), flush=True)
+            time.sleep(0.02)
+
+    def progress_line(self) -> str:
+        parts = []
+        for k in range(self.config.agents):
+            p = self.progress.get(k)
+            if p is None:
+                parts.append(f"a{k}: starting")
+            else:
+                state = "done" if p.finished else ("paused" if p.paused else
+                                                   f"leg {p.legs_done + 1}/{p.trials}")
+                parts.append(f"a{k}: {state} {p.leg_steps} st")
+        return " | ".join(parts)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """SIGTERM every child still running, then SIGKILL what did not stop in time."""
+        procs = [p for p in self.agents.values() if p.poll() is None]
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        self._reap(procs, timeout_s)
+        if self.central is not None and self.central.poll() is None:
+            self.central.send_signal(signal.SIGTERM)
+            self._reap([self.central], timeout_s)
+
+    @staticmethod
+    def _reap(procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        for p in procs:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5.0)
+
+    def close(self) -> None:
+        self.stop()
+        for d in self._decls:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        for log in self._logs:
+            log.close()
+        self._logs.clear()
+
+    # -- results ----------------------------------------------------------------------------
+    def read_result(self, k: int) -> dict[str, Any] | None:
+        try:
+            return dict(json.loads(self.result_path(k).read_text(encoding="utf-8")))
+        except (FileNotFoundError, ValueError):
+            return None
+
+    def collect(self, wall_s: float) -> dict[str, Any]:
+        """Write legs.csv and summary.json from the agents' result files; the summary."""
+        from fleet import results
+
+        c = self.config
+        maze = load_maze(c.maze)
+        rows: list[dict[str, Any]] = []
+        label = f"fleet-{c.preset}-loss{c.loss:g}"
+        totals: dict[str, int] = {}
+        finished = 0
+        for k in range(c.agents):
+            res = self.read_result(k)
+            if res is None:
+                continue
+            finished += int(bool(res["finished"]))
+            legs = [leg_from_json(d) for d in res["legs"]]
+            d = shortest_path_length(maze, maze.starts[k])
+            rows += results.leg_rows(label, c.agents, c.run, k, legs, d, d)
+            for name, v in res["counters"].items():
+                totals[name] = totals.get(name, 0) + int(v)
+        results.write_legs_csv(self.path("legs.csv"), rows)
+        lc = learner_config(c.preset, c.planning, c.merge, c.share_free)
+        summary = results.summarize_config(rows, c.trials, lc.symmetric, 1, c.agents)
+        steps = sum(int(r["steps"]) for r in rows)
+        central: dict[str, Any] = {}
+        try:
+            central = json.loads(self.path("central.json").read_text(encoding="utf-8"))
+        except (FileNotFoundError, ValueError):
+            pass
+        summary.update({
+            "config": label, "maze": str(c.maze), "executor": c.executor, "seed": c.seed,
+            "loss": c.loss, "step_loss": c.step_loss, "preset": c.preset,
+            "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
+            "real_steps_per_s": steps / wall_s if wall_s > 0 else None,
+            "agent_counters": totals, "central_counters": central.get("counters", {}),
+            "learner": lc.to_dict(),
+        })
+        results.write_summary(self.path("summary.json"), summary)
+        return summary
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt  # SIGTERM stops the fleet like Ctrl-C does
+
+
+def main(config: RunConfig) -> int:
+    """Run the fleet to the end; 0 when every agent finished its trials."""
+    maze = load_maze(config.maze)
+    if config.agents > len(maze.starts):
+        raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
+    fleet = Fleet(config)
+    t0 = time.monotonic()
+    interrupted = False
+    old = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        fleet.start()
+        if config.progress:
+            print(f"dynafleet run: router {fleet.endpoint}, fleet {config.fleet!r}, "
+                  f"{config.agents} agents, out {config.out}", flush=True)
+        codes = fleet.wait_agents(config.timeout_s)
+    except KeyboardInterrupt:
+        interrupted = True
+        codes = {k: p.poll() for k, p in fleet.agents.items()}
+    finally:
+        fleet.close()
+        signal.signal(signal.SIGTERM, old)
+    wall = time.monotonic() - t0
+    summary = fleet.collect(wall)
+    if config.progress:
+        print(f"dynafleet run: {summary['agents_finished']}/{config.agents} agents finished, "
+              f"{summary['real_steps']} real steps in {wall:.1f} s; results in {config.out}",
+              flush=True)
+    if interrupted:
+        return 130
+    return 0 if all(c == 0 for c in codes.values()) else 1
+
+
+def cli_main(argv: list[str]) -> int:
+    from fleet.cli import UsageError
+    from fleet.cliutil import Parser, non_negative_int, positive_float, positive_int, probability
+
+    p = Parser(prog="dynafleet run", description="The distributed fleet on this machine.")
+    p.add_argument("--maze", required=True)
+    p.add_argument("--agents", type=positive_int, required=True)
+    p.add_argument("--trials", type=positive_int, required=True, help="legs per agent")
+    p.add_argument("--executor", default="grid", choices=["grid"])
+    p.add_argument("--loss", type=probability, default=0.0,
+                   help="drop probability of the cooperation channels")
+    p.add_argument("--delay", type=float, default=0.0, help="cooperation delay, seconds")
+    p.add_argument("--duplicate", type=probability, default=0.0)
+    p.add_argument("--step-loss", type=probability, default=0.0)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    p.add_argument("--run", type=non_negative_int, default=0)
+    p.add_argument("--out", required=True)
+    p.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    p.add_argument("--planning", type=non_negative_int, default=None)
+    p.add_argument("--merge", choices=["mirrored", "literal"], default=None)
+    p.add_argument("--share-free", action="store_true", default=None)
+    p.add_argument("--zenoh-config", default=None)
+    p.add_argument("--router", default=None,
+                   help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
+    p.add_argument("--external-router", action="store_true",
+                   help="connect to a running router at --router instead of embedding one")
+    p.add_argument("--fleet", default="run")
+    p.add_argument("--checkpoint-every", type=non_negative_int, default=200)
+    p.add_argument("--timeout", type=positive_float, default=None)
+    p.add_argument("--quiet", action="store_true")
+    a = p.parse_args(argv)
+    if not Path(a.maze).exists():
+        raise MazeError(f"{a.maze}: no such maze file")
+    try:
+        config = RunConfig(
+            maze=Path(a.maze), agents=a.agents, trials=a.trials, out=Path(a.out),
+            executor=a.executor, loss=a.loss, delay_s=a.delay, duplicate=a.duplicate,
+            step_loss=a.step_loss, seed=a.seed, run=a.run, preset=a.preset,
+            planning=a.planning, merge=a.merge, share_free=a.share_free,
+            zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, router=a.router,
+            external_router=a.external_router, fleet=a.fleet,
+            checkpoint_every=a.checkpoint_every, timeout_s=a.timeout, progress=not a.quiet)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return main(config)
+
+
+def serve_router(endpoint: str, config_file: str | None = None,
+                 lease_ms: int = DEFAULT_LEASE_MS) -> int:
+    """A bare embedded router until SIGTERM/SIGINT (for multi-host and network-fault setups)."""
+    import zenoh
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda s, f: stop.set())
+    with zenoh.open(router_config([check_endpoint(endpoint)], config_file, lease_ms)):
+        print(f"router listening on {endpoint}", flush=True)
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    # ``python -m fleet.runner ENDPOINT [CONFIG]``: a bare router (see deploy/README.md).
+    sys.exit(serve_router(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None))

@@ -1,0 +1,242 @@
+"""Zenoh configuration builders and per-channel loss injection (SPEC §1, §8; ZENOH_NOTES).
+
+* :func:`router_config` — an embedded router (a Python session in ``mode: router``) listening on
+  ``tcp/127.0.0.1:PORT``; :func:`client_config` — a client that waits for its router
+  (``connect.timeout_ms = -1``). Both switch multicast scouting and gossip off so test runs on
+  one host never find each other, and both merge a user's ``--zenoh-config FILE`` (JSON5, for
+  credentials, TLS or access control): the file wins for every key it sets, except the mode and
+  endpoints given explicitly on the command line.
+* :class:`LossyLink` — drops each message with a seeded probability, and optionally delays or
+  duplicates it, counting what it did; one per channel (``step``, ``discovery``, ``value``).
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+LOCALHOST = "127.0.0.1"
+#: Lease of the transport: a hung peer is declared gone after about this long (ZENOH_NOTES).
+DEFAULT_LEASE_MS = 2000
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOCALHOST, 0))
+        return int(s.getsockname()[1])
+
+
+def tcp_endpoint(port: int, host: str = LOCALHOST) -> str:
+    if not 0 < port < 65536:
+        raise ValueError(f"port must be in 1..65535, got {port}")
+    return f"tcp/{host}:{port}"
+
+
+def check_endpoint(endpoint: str) -> str:
+    """``proto/host:port`` or ValueError naming the value."""
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto not in ("tcp", "udp", "tls", "quic", "ws") or not host or not port.isdigit():
+        raise ValueError(f"endpoint must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+    return endpoint
+
+
+def _base(lease_ms: int) -> dict[str, Any]:
+    return {
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "transport/link/tx/lease": lease_ms,
+    }
+
+
+def router_settings(listen: list[str], lease_ms: int = DEFAULT_LEASE_MS) -> dict[str, Any]:
+    """Flat ``path -> value`` settings of an embedded router."""
+    s = {"mode": "router", "listen/endpoints": [check_endpoint(e) for e in listen],
+         "connect/endpoints": []}
+    s.update(_base(lease_ms))
+    return s
+
+
+def client_settings(connect: list[str], lease_ms: int = DEFAULT_LEASE_MS) -> dict[str, Any]:
+    """Flat ``path -> value`` settings of a client that waits until its router answers."""
+    s = {"mode": "client", "connect/endpoints": [check_endpoint(e) for e in connect],
+         "connect/timeout_ms": -1}
+    s.update(_base(lease_ms))
+    return s
+
+
+_EXPLICIT = ("mode", "listen/endpoints", "connect/endpoints")
+
+
+def build_config(settings: dict[str, Any], config_file: str | Path | None = None,
+                 explicit: tuple[str, ...] = _EXPLICIT) -> Any:
+    """A ``zenoh.Config``: ``settings`` over zenoh's defaults, under a user's file if given.
+
+    Keys in ``explicit`` (mode and endpoints from the command line) always take ours; every other
+    key takes the file's value when the file sets one.
+    """
+    import zenoh
+
+    if config_file is None:
+        conf = zenoh.Config()
+        for path, value in settings.items():
+            conf.insert_json5(path, json.dumps(value))
+        return conf
+    p = Path(config_file)
+    if not p.is_file():
+        raise ValueError(f"zenoh config file {p} does not exist")
+    try:
+        conf = zenoh.Config.from_file(str(p))
+    except Exception as exc:
+        raise ValueError(f"zenoh config file {p} is not valid: {exc}") from None
+    for path, value in settings.items():
+        if path not in explicit:
+            try:
+                current = conf.get_json(path)
+            except Exception:
+                current = "null"
+            if current not in ("null", "[]", ""):
+                continue
+        conf.insert_json5(path, json.dumps(value))
+    return conf
+
+
+def router_config(listen: list[str], config_file: str | Path | None = None,
+                  lease_ms: int = DEFAULT_LEASE_MS) -> Any:
+    return build_config(router_settings(listen, lease_ms), config_file)
+
+
+def client_config(connect: list[str], config_file: str | Path | None = None,
+                  lease_ms: int = DEFAULT_LEASE_MS) -> Any:
+    return build_config(client_settings(connect, lease_ms), config_file)
+
+
+# -- loss injection -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LossSpec:
+    """What a channel does to each message: drop with ``loss``; else delay and/or duplicate."""
+
+    loss: float = 0.0
+    """Probability that a message is dropped."""
+    delay_s: float = 0.0
+    """Extra latency of every delivered message, seconds."""
+    duplicate: float = 0.0
+    """Probability that a delivered message is sent twice."""
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
+        if not (0.0 <= self.delay_s < 60.0):
+            raise ValueError(f"delay_s must be in [0, 60) seconds, got {self.delay_s}")
+
+    @property
+    def active(self) -> bool:
+        return self.loss > 0 or self.delay_s > 0 or self.duplicate > 0
+
+
+def loss_rng(seed: int, run: int, agent: int, channel: int) -> np.random.Generator:
+    """The loss generator of one channel of one process; never the learner's generator."""
+    return np.random.default_rng(np.random.SeedSequence(
+        entropy=seed, spawn_key=(run, agent, 1 << 24, channel)))
+
+
+class LossyLink:
+    """Wraps a ``put(bytes)`` with seeded loss, delay and duplication (SPEC §8)."""
+
+    def __init__(self, put: Callable[[bytes], None], spec: LossSpec,
+                 rng: np.random.Generator) -> None:
+        self._put = put
+        self.spec = spec
+        self.rng = rng
+        self.sent = 0
+        self.lost = 0
+        self.duplicated = 0
+        self.delayed = 0
+        self._heap: list[tuple[float, int, bytes]] = []
+        self._cv = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        self._n = 0
+
+    def drop(self) -> bool:
+        """One draw: True when the next message is lost (counted)."""
+        if self.spec.loss > 0.0 and self.rng.random() < self.spec.loss:
+            self.lost += 1
+            return True
+        return False
+
+    def send(self, data: bytes) -> bool:
+        """Send ``data`` through the channel; False when it was dropped."""
+        self.sent += 1
+        if self.drop():
+            return False
+        copies = 1
+        if self.spec.duplicate > 0.0 and self.rng.random() < self.spec.duplicate:
+            copies = 2
+            self.duplicated += 1
+        for _ in range(copies):
+            if self.spec.delay_s > 0.0:
+                self._schedule(data, time.monotonic() + self.spec.delay_s)
+            else:
+                self._put(data)
+        return True
+
+    def _schedule(self, data: bytes, when: float) -> None:
+        with self._cv:
+            if self._closed:
+                return
+            self.delayed += 1
+            self._n += 1
+            heapq.heappush(self._heap, (when, self._n, data))
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="lossy-delay",
+                                                daemon=True)
+                self._thread.start()
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._closed and (not self._heap or self._heap[0][0] >
+                                            time.monotonic()):
+                    timeout = None if not self._heap else self._heap[0][0] - time.monotonic()
+                    self._cv.wait(timeout)
+                if self._closed:
+                    return
+                _, _, data = heapq.heappop(self._heap)
+            try:
+                self._put(data)
+            except Exception:
+                return  # the session closed under us: nothing left to deliver to
+
+    def close(self) -> None:
+        """Stop the delay thread; delayed messages not yet sent are dropped."""
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def counters(self) -> dict[str, int]:
+        return {"sent": self.sent, "lost": self.lost, "duplicated": self.duplicated,
+                "delayed": self.delayed}
+
+
+__all__ = [
+    "DEFAULT_LEASE_MS", "LossSpec", "LossyLink", "build_config", "check_endpoint",
+    "client_config", "client_settings", "free_port", "loss_rng", "router_config",
+    "router_settings", "tcp_endpoint",
+]

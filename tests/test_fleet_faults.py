@@ -1,0 +1,137 @@
+"""Faults with real processes (SPEC §8): step loss, kill -9 of an agent, central restarted.
+
+Every wait is on an event (progress, status, process exit) with a timeout, never a fixed sleep.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from fleet import runner
+from fleet.agent_process import read_checkpoint
+
+REPO = Path(__file__).resolve().parent.parent
+MAZE = REPO / "mazes" / "two_robot.maze"
+pytestmark = pytest.mark.timeout(240)
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture
+def make_fleet(tmp_path: Path) -> Iterator[Callable[..., runner.Fleet]]:
+    made: list[runner.Fleet] = []
+
+    def make(**kw: Any) -> runner.Fleet:
+        cfg = runner.RunConfig(maze=MAZE, out=tmp_path / "out", progress=False,
+                               fleet=f"t{uuid.uuid4().hex[:10]}", **kw)
+        f = runner.Fleet(cfg)
+        made.append(f)
+        return f
+
+    yield make
+    for f in made:
+        f.close()  # SIGTERM, then SIGKILL: no process outlives its test
+
+
+def results(fleet: runner.Fleet) -> list[dict[str, Any]]:
+    out = []
+    for k in range(fleet.config.agents):
+        r = fleet.read_result(k)
+        assert r is not None, f"agent {k} wrote no result"
+        out.append(r)
+    return out
+
+
+def answered(res: dict[str, Any]) -> int:
+    return sum(leg["steps"] + leg["obstacle_hits"] + leg["deadlocks"] + leg["robot_blocks"]
+               for leg in res["legs"])
+
+
+def test_step_loss_every_step_executed_once(make_fleet: Callable[..., runner.Fleet]) -> None:
+    fleet = make_fleet(agents=2, trials=2, seed=2, step_loss=0.3)
+    fleet.start()
+    codes = fleet.wait_agents(150)
+    assert codes == {0: 0, 1: 0}
+    st = fleet.status()
+    assert st is not None
+    res = results(fleet)
+    lost_replies = 0
+    for r in res:
+        rec = st.agents[r["agent"]]
+        c = r["counters"]
+        assert c["step_requests_lost"] > 0 and c["step_replies_lost"] > 0
+        assert rec["executed"] == r["seq"] == c["step_requests"] == answered(r)
+        assert rec["replayed"] == c["step_replies_lost"]  # each retry after a lost reply
+        lost_replies += c["step_replies_lost"]
+    assert st.counters["replayed"] == lost_replies
+
+
+def test_kill_agent_others_finish_resume_continues(
+        make_fleet: Callable[..., runner.Fleet]) -> None:
+    fleet = make_fleet(agents=2, trials=4, seed=4, checkpoint_every=10, grace_s=0.5)
+    fleet.start()
+    ckpt = fleet.checkpoint_path(1)
+    wait_for(lambda: ckpt.exists() and 1 in fleet.progress
+             and fleet.progress[1].total_steps >= 40, 60, "agent 1 to checkpoint")
+    fleet.signal_agent(1, signal.SIGKILL)
+    fleet.wait_agents(10, agents=[1])
+
+    def freed() -> bool:
+        st = fleet.status(1.0)
+        return st is not None and not st.agents[1]["on_floor"] and st.agents[1]["freed"] >= 1
+    wait_for(freed, 20, "central to free the dead agent's cell")
+    assert fleet.wait_agents(150, agents=[0]) == {0: 0}  # the other one finished alone
+    saved = read_checkpoint(ckpt)
+    before = saved["learner"]["completed"]
+    fleet.start_agent(1, resume=True)
+    assert fleet.wait_agents(150, agents=[1]) == {1: 0}
+    res = fleet.read_result(1)
+    assert res is not None and res["finished"] and len(res["legs"]) == 4
+    assert res["counters"]["resumed_from_seq"] == saved["seq"]
+    # The legs done before the checkpoint are the checkpoint's, unchanged.
+    for old, new in zip(before, res["legs"], strict=False):
+        assert old["steps"] == new["steps"] and old["planning_updates"] == new[
+            "planning_updates"]
+    st = fleet.status()
+    assert st is not None and st.agents[1]["executed"] == res["seq"]
+
+
+def test_central_restart_agents_pause_and_resume(
+        make_fleet: Callable[..., runner.Fleet]) -> None:
+    fleet = make_fleet(agents=2, trials=2, seed=6)
+    fleet.start()
+    wait_for(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
+                         for k in (0, 1)), 60, "both agents to make progress")
+    fleet.signal_central(signal.SIGKILL)
+    assert fleet.central is not None
+    fleet.central.wait(10)
+    wait_for(lambda: all(fleet.progress[k].paused for k in (0, 1)), 20,
+             "agents to pause without central")
+    fleet.start_central()  # replays its journal
+    assert fleet.wait_agents(150) == {0: 0, 1: 0}
+    st = fleet.status()
+    assert st is not None and st.counters["journal_replayed"] > 0
+    for r in results(fleet):
+        assert r["counters"]["paused"] > 0
+        rec = st.agents[r["agent"]]
+        assert rec["executed"] == r["seq"] == answered(r), (rec, r["seq"], answered(r))
+    journal = (fleet.config.out / "central.journal").read_text().splitlines()
+    steps = [json.loads(x) for x in journal if '"e":"step"' in x]
+    for k in (0, 1):
+        seqs = [e["q"] for e in steps if e["a"] == k]
+        assert seqs == list(range(1, len(seqs) + 1))  # none lost, none doubled

@@ -1,0 +1,250 @@
+"""Hostile input on every key, and a secured router (SPEC §8).
+
+Random bytes, truncated and oversized messages, wrong versions, out-of-grid cells, NaN/inf
+values and valid-looking messages with another agent's id: no process crashes, no table changes,
+rejection counters rise. A client without credentials is refused by deploy/'s secure router.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from central import service
+from fleet import messages as m
+from fleet import runner
+from fleet.agent_process import AgentConfig, AgentNode
+from fleet.learner import PRESETS, DynaAgent, agent_rng, make_agent
+from fleet.maze import load_maze
+from fleet.transport import (
+    build_config,
+    client_config,
+    client_settings,
+    free_port,
+    router_config,
+    tcp_endpoint,
+)
+
+REPO = Path(__file__).resolve().parent.parent
+MAZE = REPO / "mazes" / "two_robot.maze"
+pytestmark = pytest.mark.timeout(180)
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def hostile_payloads(shape: tuple[int, int], victim: int, impostor: int,
+                     rng: np.random.Generator) -> list[bytes]:
+    """Bad messages of every kind, for a fleet of 2 on a grid of ``shape``."""
+    rows, cols = shape
+    good_value = m.encode(m.ValueMsg(impostor, 10**15, (1, 1), 1, 0.5))
+    out = [bytes(rng.integers(0, 256, int(n), dtype=np.uint8)) for n in rng.integers(1, 200, 8)]
+    out += [good_value[:n] for n in (1, 5, len(good_value) - 1)]
+    out += [b"\x00" * (m.MAX_MESSAGE_BYTES + 10), b"", msgpack.packb([1, 2])]
+
+    def raw(**f: Any) -> bytes:
+        d: dict[str, Any] = {"v": 1, "t": "value", "s": impostor, "q": int(rng.integers(10**9)),
+                             "cell": [1, 1], "action": 1, "value": 0.5}
+        d.update(f)
+        return msgpack.packb(d)
+
+    out += [raw(v=0), raw(v=99), raw(cell=[rows, 0]), raw(cell=[0, cols]), raw(cell=[-1, 2]),
+            raw(value=math.nan), raw(value=math.inf), raw(value=-math.inf), raw(action=7),
+            raw(t="disc", kind=5), raw(t="disc", kind=0, cell=[rows + 3, 0]),
+            raw(s=victim),  # the receiver's own id
+            raw(s=37),  # an agent that is not in the fleet
+            raw(t="step", cell=[0, 0], action=0), raw(t="hello", resume=True, cell=[0, 0]),
+            raw(t="leave"), raw(t="progress")]
+    return out
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    ep = tcp_endpoint(free_port())
+    with zenoh.open(router_config([ep])):
+        yield ep
+
+
+def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
+    fleet = f"h{uuid.uuid4().hex[:8]}"
+    maze = load_maze(MAZE)
+    shape = maze.shape
+    with zenoh.open(client_config([router])) as s_agent, \
+            zenoh.open(client_config([router])) as s_bad:
+        node = AgentNode(AgentConfig(agent_id=0, trials=1, fleet=fleet), s_agent)
+        learner = make_agent(0, shape, maze.starts[0], PRESETS["default"], agent_rng(0, 0, 0))
+        assert isinstance(learner, DynaAgent)
+        learner.w[...] = np.random.default_rng(1).normal(size=learner.w.shape)
+        node.learner, node.shape, node.n_agents = learner, shape, 2
+
+        def tables() -> dict[str, Any]:
+            return {"E": learner.E.copy(), "w": learner.w.copy(), "model": learner.model.copy(),
+                    "goal": learner.goal, "n_free": learner.n_free,
+                    "merged": learner.leg.values_merged}
+
+        before = tables()
+        sent = 0
+        rng = np.random.default_rng(2)
+        payloads = hostile_payloads(shape, victim=0, impostor=1, rng=rng)
+        valid = m.encode(m.ValueMsg(1, 5, (1, 1), 1, 0.5))
+        valid_disc = m.encode(m.DiscoveryMsg(1, 6, (2, 2), 0))
+
+        def probe() -> bool:  # until the router routes to the agent's fresh subscribers
+            s_bad.put(m.key_value(fleet, 1), b"probe")
+            s_bad.put(m.key_discovery(fleet, 1), b"probe")
+            return len(node.inbox) >= 2
+        wait_for(probe, 10, "the agent's subscriptions to reach the router")
+        for key in m.all_keys(fleet, 0) + m.all_keys(fleet, 1):
+            for p in payloads:
+                s_bad.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
+                sent += "coop" in key
+        # Valid-looking messages on a key of one agent that claim to be another.
+        for key in (m.key_value(fleet, 0), m.key_discovery(fleet, 0)):
+            s_bad.put(key, valid)
+            s_bad.put(key, valid_disc)
+            sent += 2
+        block = zenoh.CongestionControl.BLOCK  # never dropped in the sender's queue
+        s_bad.put(m.key_value(fleet, 37), valid, congestion_control=block)  # not in the fleet
+        s_bad.put(m.key_value(fleet, 1), b"end", congestion_control=block)  # behind the rest
+        sent += 2
+        wait_for(lambda: bool(node.inbox) and node.inbox[-1][2] == b"end", 10,
+                 "the hostile messages to arrive")
+        assert node.drain_inbox() == 0
+        after = tables()
+        for k, v in before.items():
+            assert np.array_equal(v, after[k]), k
+        counts = node.rejections.snapshot()
+        assert node.rejections.total == node.counters["coop_received"] >= sent
+        for reason in ("malformed", "too_large", "version", "off_grid", "non_finite",
+                       "sender_mismatch", "unknown_sender", "wrong_type", "own_sender",
+                       "out_of_range"):
+            assert counts.get(reason, 0) > 0, (reason, counts)
+        node.close()
+
+
+def test_central_survives_hostile_queries(router: str) -> None:
+    fleet = f"h{uuid.uuid4().hex[:8]}"
+    maze = load_maze(MAZE)
+    cfg = service.CentralConfig(maze=MAZE, fleet=fleet, connect=(router,), agents=2)
+    svc = service.StepService(maze, 2, service.rank_for("default", 2))
+    with zenoh.open(client_config([router])) as s_central, \
+            zenoh.open(client_config([router])) as s_bad:
+        node = service.CentralNode(cfg, s_central, svc)
+        svc.hello(m.Hello(0, 0))
+        rng = np.random.default_rng(3)
+        payloads = hostile_payloads(maze.shape, victim=0, impostor=1, rng=rng)
+        payloads += [m.encode(m.StepRequest(0, 999, maze.starts[0], 1)),  # seq from nowhere
+                     m.encode(m.StepRequest(0, 1, (3, 3), 1)),  # not where agent 0 stands
+                     m.encode(m.StepRequest(1, 1, maze.starts[1], 1))]  # key 0, sender 1
+        n = 0
+        keys = m.all_keys(fleet, 0) + [m.key_step(fleet, 7), f"dynafleet/{fleet}/central/step/x"]
+        for key in keys:
+            for p in payloads:
+                list(s_bad.get(key, payload=p, timeout=2.0))
+                n += 1
+        st = svc.status(node.rejections.snapshot(), set())
+        assert st["counters"]["executed"] == 0
+        assert st["agents"][0]["cell"] == list(maze.starts[0])
+        assert st["agents"][1]["joined"] is False
+        assert node.rejections.total > 0 and st["agents"][0]["refused"] >= 2
+        node.close()
+
+
+def test_fleet_finishes_while_flooded(tmp_path: Path) -> None:
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=2, out=tmp_path / "out", seed=8,
+                           progress=False, fleet=f"h{uuid.uuid4().hex[:8]}")
+    fleet = runner.Fleet(cfg)
+    stop = threading.Event()
+    try:
+        fleet.start()
+
+        def flood() -> None:
+            with zenoh.open(client_config([fleet.endpoint])) as s:
+                rng = np.random.default_rng(4)
+                payloads = hostile_payloads(load_maze(MAZE).shape, 0, 1, rng)
+                while not stop.is_set():
+                    for k in (0, 1):
+                        for key in m.all_keys(cfg.fleet, k):
+                            for p in payloads[:: 3]:
+                                if "central" in key:
+                                    list(s.get(key, payload=p, timeout=0.5))
+                                else:
+                                    s.put(key, p)
+                    stop.wait(0.05)
+
+        t = threading.Thread(target=flood)
+        t.start()
+        codes = fleet.wait_agents(150)
+        stop.set()
+        t.join(10)
+        assert codes == {0: 0, 1: 0}
+        st = fleet.status()
+        assert st is not None and st.counters["rejected"] > 0
+        for k in (0, 1):
+            res = fleet.read_result(k)
+            assert res is not None and res["finished"]
+            assert res["counters"]["rejected"] > 0
+            assert st.agents[k]["executed"] == res["seq"]
+    finally:
+        stop.set()
+        fleet.close()
+
+
+def test_secure_router_refuses_a_client_without_credentials() -> None:
+    ep = tcp_endpoint(free_port())
+    conf = build_config({"listen/endpoints": [ep], "mode": "router"},
+                        REPO / "deploy" / "zenoh-router-secure.json5")
+    conf.insert_json5("transport/auth/usrpwd/dictionary_file",
+                      json.dumps(str(REPO / "deploy" / "credentials.txt")))
+
+    def client(file: str | None, user: str | None = None, password: str | None = None) -> Any:
+        s = client_settings([ep])
+        s["connect/timeout_ms"] = 1500
+        c = build_config(s, REPO / "deploy" / file if file else None)
+        if user is not None:
+            c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+            c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
+        return zenoh.open(c)
+
+    with zenoh.open(conf):
+        with pytest.raises(zenoh.ZError):
+            client(None)
+        with pytest.raises(zenoh.ZError):
+            client(None, "agent", "wrong-password")
+        got: list[str] = []
+        done = threading.Event()
+        with client("zenoh-client-agent.json5") as agent, \
+                client("zenoh-client-central.json5") as central, \
+                client(None, "monitor", "change-me-monitor") as monitor:
+            def on(s: Any) -> None:
+                got.append(bytes(s.payload.to_bytes()).decode())
+                if "agent" in got:
+                    done.set()
+            sub = central.declare_subscriber("dynafleet/sec/**", on)
+            ok = False
+            for _ in range(200):  # the subscription reaches the router: retry until it does
+                monitor.put("dynafleet/sec/m", b"monitor")  # access control drops it
+                agent.put("dynafleet/sec/a", b"agent")
+                if done.wait(0.05):
+                    ok = True
+                    break
+            assert ok
+            sub.undeclare()
+        assert "monitor" not in got

@@ -96,7 +96,7 @@ class LearnerConfig:
     """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in
     ``[-w_max, w_max]`` so every executable action keeps a probability of at least
     ``exp(-2 w_max) / 4`` (see :func:`min_action_probability`)."""
-    w_max: float = 5.0
+    w_max: float = 3.0
     """Bound on policy values with ``actor='bounded'``."""
     escape: str = "retreat"
     """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower

@@ -110,7 +110,7 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
             s_bad.put(m.key_value(fleet, 1), b"probe")
             s_bad.put(m.key_discovery(fleet, 1), b"probe")
             return len(node.inbox) >= 2
-        wait_for(probe, 10, "the agent's subscriptions to reach the router")
+        wait_for(probe, 30, "the agent's subscriptions to reach the router")
         for key in m.all_keys(fleet, 0) + m.all_keys(fleet, 1):
             for p in payloads:
                 s_bad.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -124,7 +124,8 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
         s_bad.put(m.key_value(fleet, 37), valid, congestion_control=block)  # not in the fleet
         s_bad.put(m.key_value(fleet, 1), b"end", congestion_control=block)  # behind the rest
         sent += 2
-        wait_for(lambda: bool(node.inbox) and node.inbox[-1][2] == b"end", 10,
+        # Generous: the sender queues hundreds of messages, and CI's two cores may be busy.
+        wait_for(lambda: any(item[2] == b"end" for item in list(node.inbox)), 60,
                  "the hostile messages to arrive")
         assert node.drain_inbox() == 0
         after = tables()

@@ -165,11 +165,12 @@ class TestAgentSteps:
         assert ag.goal_cell == (0, 2)
         first = ag.completed[0]
         assert first.finished and first.steps == 2
-        # Reward 1 at the goal: E_out(0,1) = 0.1, w[(0,1), RIGHT] = 4 * 1 before the transform.
+        # Reward 1 at the goal: E_out(0,1) = 0.1, w[(0,1), RIGHT] = alpha * 1 = 4 before the
+        # transform, bounded to w_max by the default actor.
         assert ag.evaluation()[0, 0, 1] == pytest.approx(0.1)
         assert ag.direction == RETURN
         # After the transform the goal points back LEFT with the value learned at (0,1).
-        assert ag.policy()[0, 2, Action.LEFT] == pytest.approx(4.0)
+        assert ag.policy()[0, 2, Action.LEFT] == pytest.approx(min(4.0, ag.config.w_max))
 
     def test_obstacle_recorded_without_update(self):
         ag = make(shape=(2, 2))

@@ -73,6 +73,9 @@ class RunConfig:
     max_decisions_per_leg: int = 100_000
     timeout_s: float | None = None
     progress: bool = True
+    view: str | None = None
+    """``HOST:PORT`` of the live web view (loopback unless ``view_remote``)."""
+    view_remote: bool = False
     lease_ms: int = DEFAULT_LEASE_MS
 
     def __post_init__(self) -> None:
@@ -360,16 +363,27 @@ def main(config: RunConfig) -> int:
     t0 = time.monotonic()
     interrupted = False
     old = signal.signal(signal.SIGTERM, _interrupt)
+    live = None
     try:
         fleet.start()
+        if config.view is not None:
+            from central.view import LiveView
+
+            live = LiveView(fleet.session, config.fleet, config.view, maze=maze,
+                            agents=config.agents, executor=config.executor,
+                            allow_remote=config.view_remote).start()
         if config.progress:
             print(f"dynafleet run: router {fleet.endpoint}, fleet {config.fleet!r}, "
                   f"{config.agents} agents, out {config.out}", flush=True)
+            if live is not None:
+                print(f"dynafleet run: live view at {live.url}", flush=True)
         codes = fleet.wait_agents(config.timeout_s)
     except KeyboardInterrupt:
         interrupted = True
         codes = {k: p.poll() for k, p in fleet.agents.items()}
     finally:
+        if live is not None:
+            live.close()
         fleet.close()
         signal.signal(signal.SIGTERM, old)
     wall = time.monotonic() - t0
@@ -413,6 +427,10 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--checkpoint-every", type=non_negative_int, default=200)
     p.add_argument("--timeout", type=positive_float, default=None)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--view", default=None, metavar="HOST:PORT",
+                   help="serve a live web view of the fleet, e.g. 127.0.0.1:8080")
+    p.add_argument("--view-remote", action="store_true",
+                   help="allow --view on a non-loopback address")
     a = p.parse_args(argv)
     if not Path(a.maze).exists():
         raise MazeError(f"{a.maze}: no such maze file")
@@ -424,7 +442,8 @@ def cli_main(argv: list[str]) -> int:
             planning=a.planning, merge=a.merge, share_free=a.share_free,
             zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, router=a.router,
             external_router=a.external_router, fleet=a.fleet,
-            checkpoint_every=a.checkpoint_every, timeout_s=a.timeout, progress=not a.quiet)
+            checkpoint_every=a.checkpoint_every, timeout_s=a.timeout, progress=not a.quiet,
+            view=a.view, view_remote=a.view_remote)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     return main(config)

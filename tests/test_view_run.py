@@ -1,0 +1,50 @@
+"""``dynafleet run --view``: the live view of a real distributed fleet (processes + zenoh)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+from fleet.transport import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_run_serves_a_live_view_that_updates(tmp_path):
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "run", "--maze", str(ROOT / "mazes/two_robot.maze"),
+         "--agents", "2", "--trials", "2", "--out", str(tmp_path / "out"),
+         "--view", f"127.0.0.1:{port}", "--fleet", f"v{port}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    seen: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/state", timeout=2) as r:
+                    state = json.loads(r.read())
+            except OSError:
+                time.sleep(0.1)  # the server is not up yet
+                continue
+            if not state.get("agents"):
+                time.sleep(0.1)  # nothing heard from the fleet yet
+                continue
+            assert state["shape"] == [8, 10] and len(state["agents"]) == 2
+            total = sum(a["steps"] for a in state["agents"])
+            if not seen or total != seen[-1]:
+                seen.append(total)
+            if len(seen) >= 3:
+                break
+            time.sleep(0.1)
+        assert len(seen) >= 3, f"the view never showed the step count changing: {seen}"
+        assert proc.wait(timeout=180) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        out = proc.communicate()[0].decode(errors="replace")
+    assert "live view at http://127.0.0.1:" in out

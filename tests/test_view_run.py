@@ -45,6 +45,10 @@ def test_run_serves_a_live_view_that_updates(tmp_path):
         assert proc.wait(timeout=180) == 0
     finally:
         if proc.poll() is None:
-            proc.kill()
+            proc.terminate()  # the runner stops its central and agents on SIGTERM
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
         out = proc.communicate()[0].decode(errors="replace")
     assert "live view at http://127.0.0.1:" in out

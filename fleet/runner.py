@@ -73,6 +73,8 @@ class RunConfig:
     max_decisions_per_leg: int = 100_000
     timeout_s: float | None = None
     progress: bool = True
+    json_progress: bool = False
+    """Progress as JSON lines on stdout (``--json``)."""
     view: str | None = None
     """``HOST:PORT`` of the live web view (loopback unless ``view_remote``)."""
     view_remote: bool = False
@@ -125,6 +127,7 @@ class Fleet:
         self._decls: list[Any] = []
         #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
         self.prefix: list[str] = []
+        self._t0 = time.monotonic()
 
     # -- files ------------------------------------------------------------------------------
     def path(self, name: str) -> Path:
@@ -253,20 +256,52 @@ class Fleet:
                 return codes
             if self.config.progress and time.monotonic() - last_print >= 1.0:
                 last_print = time.monotonic()
-                print(self.progress_line(), flush=True)
+                if self.config.json_progress:
+                    print(json.dumps(self.progress_record()), flush=True)
+                else:
+                    print(self.progress_line(), flush=True)
             time.sleep(0.02)
 
-    def progress_line(self) -> str:
-        parts = []
-        for k in range(self.config.agents):
+    def progress_record(self) -> dict[str, Any]:
+        """Per agent leg and steps, fleet totals, elapsed time and an estimate of what is left.
+
+        The estimate extrapolates the legs finished so far; later legs are usually shorter
+        (the fleet learns), so it errs on the long side.
+        """
+        c = self.config
+        elapsed = time.monotonic() - self._t0
+        agents = []
+        legs_done = steps = 0
+        for k in range(c.agents):
             p = self.progress.get(k)
             if p is None:
-                parts.append(f"a{k}: starting")
+                agents.append({"agent": k, "state": "starting"})
+                continue
+            state = "done" if p.finished else "paused" if p.paused else "running"
+            agents.append({"agent": k, "state": state, "leg": min(p.legs_done + 1, p.trials),
+                           "trials": p.trials, "leg_steps": p.leg_steps,
+                           "steps": p.total_steps})
+            legs_done += min(p.legs_done, c.trials)
+            steps += p.total_steps
+        total_legs = c.agents * c.trials
+        eta = (elapsed / legs_done * (total_legs - legs_done)) if legs_done else None
+        return {"event": "progress", "elapsed_s": round(elapsed, 1), "legs_done": legs_done,
+                "legs_total": total_legs, "steps": steps,
+                "eta_s": None if eta is None else round(eta, 1), "agents": agents}
+
+    def progress_line(self) -> str:
+        rec = self.progress_record()
+        parts = []
+        for a in rec["agents"]:
+            if a["state"] == "starting":
+                parts.append(f"a{a['agent']}: starting")
             else:
-                state = "done" if p.finished else ("paused" if p.paused else
-                                                   f"leg {p.legs_done + 1}/{p.trials}")
-                parts.append(f"a{k}: {state} {p.leg_steps} st")
-        return " | ".join(parts)
+                state = a["state"] if a["state"] != "running" else \
+                    f"leg {a['leg']}/{a['trials']}"
+                parts.append(f"a{a['agent']}: {state} {a['leg_steps']} st")
+        eta = "" if rec["eta_s"] is None else f", ~{rec['eta_s']:.0f} s left"
+        return (" | ".join(parts) + f"  [{rec['legs_done']}/{rec['legs_total']} legs, "
+                f"{rec['steps']} steps, {rec['elapsed_s']:.0f} s{eta}]")
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGTERM every child still running, then SIGKILL what did not stop in time."""
@@ -372,7 +407,11 @@ def main(config: RunConfig) -> int:
             live = LiveView(fleet.session, config.fleet, config.view, maze=maze,
                             agents=config.agents, executor=config.executor,
                             allow_remote=config.view_remote).start()
-        if config.progress:
+        if config.progress and config.json_progress:
+            print(json.dumps({"event": "start", "router": fleet.endpoint, "fleet": config.fleet,
+                              "agents": config.agents, "out": str(config.out),
+                              "view": None if live is None else live.url}), flush=True)
+        elif config.progress:
             print(f"dynafleet run: router {fleet.endpoint}, fleet {config.fleet!r}, "
                   f"{config.agents} agents, out {config.out}", flush=True)
             if live is not None:
@@ -388,7 +427,11 @@ def main(config: RunConfig) -> int:
         signal.signal(signal.SIGTERM, old)
     wall = time.monotonic() - t0
     summary = fleet.collect(wall)
-    if config.progress:
+    if config.progress and config.json_progress:
+        print(json.dumps({"event": "done", "agents_finished": summary["agents_finished"],
+                          "agents": config.agents, "real_steps": summary["real_steps"],
+                          "wall_s": round(wall, 3), "out": str(config.out)}), flush=True)
+    elif config.progress:
         print(f"dynafleet run: {summary['agents_finished']}/{config.agents} agents finished, "
               f"{summary['real_steps']} real steps in {wall:.1f} s; results in {config.out}",
               flush=True)
@@ -426,7 +469,9 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--fleet", default="run")
     p.add_argument("--checkpoint-every", type=non_negative_int, default=200)
     p.add_argument("--timeout", type=positive_float, default=None)
-    p.add_argument("--quiet", action="store_true")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quiet", action="store_true", help="no progress")
+    g.add_argument("--json", action="store_true", help="progress as JSON lines on stdout")
     p.add_argument("--view", default=None, metavar="HOST:PORT",
                    help="serve a live web view of the fleet, e.g. 127.0.0.1:8080")
     p.add_argument("--view-remote", action="store_true",
@@ -443,7 +488,7 @@ def cli_main(argv: list[str]) -> int:
             zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, router=a.router,
             external_router=a.external_router, fleet=a.fleet,
             checkpoint_every=a.checkpoint_every, timeout_s=a.timeout, progress=not a.quiet,
-            view=a.view, view_remote=a.view_remote)
+            json_progress=a.json, view=a.view, view_remote=a.view_remote)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     return main(config)

@@ -90,7 +90,7 @@ class LearnerConfig:
     """Walk back to the start learning (seed1 §2.2); off: put back on the start after a leg."""
     merge: str = "mirrored"
     """``mirrored``: exchange policy values in the outward frame (SPEC §5); ``literal``: as is."""
-    share_free: bool = False
+    share_free: bool = True
     """Record both cells of a received transition as FREE in the receiver's world model."""
     actor: str = "bounded"
     """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in

@@ -8,6 +8,12 @@ calibration from the first frame, :class:`~central.physical.tracking.Tracker`, o
 :class:`~central.physical.separation.SeparationGuard` and the
 :class:`~central.physical.radio.RadioLink` whose deliveries are applied to the wheels at their
 delivery times.
+
+Safety hooks used by :class:`central.physical.executor.PhysicalExecutor`: a per-robot ``halted``
+mask (zero wheels, e.g. a lost robot), ``halt_lost`` (a robot the tracker has lost is stopped
+rather than driven blind on its last pose) and :meth:`ClosedLoop.broadcast_stop` /
+:meth:`ClosedLoop.resume` for the emergency stop: one broadcast radio frame (one frame time,
+less than a control period) zeroes every robot's wheels, and zeros are sent until resumed.
 """
 
 from __future__ import annotations
@@ -44,6 +50,10 @@ class LoopStats:
     min_distance_m: float = math.inf
     guard_stops: int = 0
     max_frames_lost: int = 0
+    #: Sum over frames of the number of robots the tracker had lost in that frame.
+    lost_robot_frames: int = 0
+    #: Emergency-stop broadcasts applied.
+    broadcast_stops: int = 0
 
 
 class ClosedLoop:
@@ -52,7 +62,7 @@ class ClosedLoop:
     def __init__(self, world: World, camera_rate_hz: float = 30.0, ideal_link: bool = False,
                  loss_probability: float = 0.0, controller: ControllerConfig | None = None,
                  guard_margin_m: float | None = 0.04, seed: int = 0,
-                 use_ground_truth: bool = False) -> None:
+                 use_ground_truth: bool = False, halt_lost: bool = False) -> None:
         if not (math.isfinite(camera_rate_hz) and camera_rate_hz > 0.0):
             raise ValueError(f"camera_rate_hz must be positive, got {camera_rate_hz}")
         self.world = world
@@ -73,6 +83,14 @@ class ClosedLoop:
         self.stats = LoopStats(deliveries=np.zeros(self.n, dtype=np.int64))
         self.last: TrackResult | None = None
         self.poses = np.zeros((self.n, 3))
+        self.halt_lost = halt_lost
+        #: Robots held at zero wheel speed (their controllers are not stepped).
+        self.halted = np.zeros(self.n, dtype=bool)
+        #: Every robot held at zero (emergency stop), see :meth:`broadcast_stop`.
+        self.halt_all = False
+        self.lost = np.zeros(self.n, dtype=bool)
+        self._commanded = np.zeros(self.n, dtype=bool)
+        self._broadcast_at_s: float | None = None
 
     def set_target_cell(self, robot: int, cell: Cell) -> None:
         x, y = self.world.frame.cell_center(cell)
@@ -81,14 +99,52 @@ class ClosedLoop:
     def arrived(self, robot: int) -> bool:
         return self.controllers[robot].arrived
 
+    def broadcast_stop(self) -> None:
+        """Emergency stop: every robot's wheels go to zero one radio frame from now, and stay.
+
+        The broadcast frame takes one frame time on the shared link (nothing on the ideal link),
+        and every robot's current command is replaced by zeros, so the round robin that follows
+        only resends zeros.
+        """
+        t = self.world.sim_time_s
+        self.halt_all = True
+        self._broadcast_at_s = t if self.link.ideal else t + self.link.frame_period_s
+        for k in np.flatnonzero(self._commanded):
+            self.link.send(int(k), (0.0, 0.0), t)
+        if self._broadcast_at_s <= t:
+            self._apply_broadcast()
+
+    def resume(self) -> None:
+        """Release the emergency stop: controllers restart with fresh PID state."""
+        self.halt_all = False
+        self._broadcast_at_s = None
+        for ctl in self.controllers:
+            ctl.reset()
+
+    def _apply_broadcast(self) -> None:
+        for k in range(self.n):
+            self.world.set_wheel_speeds(k, 0.0, 0.0)
+        self._broadcast_at_s = None
+        self.stats.broadcast_stops += 1
+
     def _advance_to(self, t_s: float) -> None:
         """Step the physics to ``t_s``, applying radio deliveries at their own times."""
         for d in self.link.poll(t_s):
+            tb = self._broadcast_at_s
+            if tb is not None and tb <= d.t_s:
+                if tb - self.world.sim_time_s >= PHYSICS_DT_S / 2.0:
+                    self.world.step(tb - self.world.sim_time_s)
+                self._apply_broadcast()
             dt = d.t_s - self.world.sim_time_s
             if dt >= PHYSICS_DT_S / 2.0:
                 self.world.step(dt)
             self.world.set_wheel_speeds(d.robot, *d.command)
             self.stats.deliveries[d.robot] += 1
+        tb = self._broadcast_at_s
+        if tb is not None and tb <= t_s:
+            if tb - self.world.sim_time_s >= PHYSICS_DT_S / 2.0:
+                self.world.step(tb - self.world.sim_time_s)
+            self._apply_broadcast()
         dt = t_s - self.world.sim_time_s
         if dt >= PHYSICS_DT_S / 2.0:
             self.world.step(dt)
@@ -108,19 +164,26 @@ class ClosedLoop:
             res = self.tracker.update(self.world.render())
             self.last = res
             poses = res.poses
+            self.lost = res.lost.copy()
             self.stats.max_frames_lost = max(self.stats.max_frames_lost,
                                              int(res.frames_lost.max()))
+            self.stats.lost_robot_frames += int(res.lost.sum())
         self.poses = poses
+        hold = self.halted | (self.lost if self.halt_lost else False)
         wheels = np.zeros((self.n, 2))
         for k, ctl in enumerate(self.controllers):
+            if self.halt_all or hold[k]:
+                continue  # zero wheels; the controller is not stepped on a stale pose
             cmd = ctl.update(poses[k], t)
             wheels[k] = (cmd.left_rad_s, cmd.right_rad_s)
         if self.guard is not None:
-            wheels, stopped = self.guard.apply(poses, wheels)
+            active = ~self.lost if self.halt_lost else None
+            wheels, stopped = self.guard.apply(poses, wheels, active)
             self.stats.guard_stops += int(stopped.sum())
         for k in range(self.n):
-            if self.controllers[k].target is not None:
+            if self.controllers[k].target is not None or (self._commanded[k] and hold[k]):
                 self.link.send(k, (float(wheels[k, 0]), float(wheels[k, 1])), t)
+                self._commanded[k] = True
         self.stats.frames += 1
         return poses
 

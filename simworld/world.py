@@ -6,6 +6,11 @@ differential-drive robots (two velocity-driven wheels and two frictionless caste
 plate and a white heading cue) and one camera at an elevated, oblique position whose image covers
 the whole floor. The ground frame is the one of :mod:`simworld.geometry`.
 
+For seed2's single-robot setup (seed2 §4, Figure 6) obstacles can also be built as raised boxes
+standing in their cells, with walls around the grid (the room's walls), which sonar ray casts
+(:mod:`simworld.sonar`) can hit; wheel joint angles feed the encoder odometry
+(:mod:`simworld.odometry`).
+
 pybullet runs in DIRECT mode, one client per :class:`World`, so several worlds can coexist in one
 process. Nothing here knows about transport; the zenoh process wraps this class.
 
@@ -69,6 +74,15 @@ FIDUCIAL_RGB = (1.0, 1.0, 1.0)
 GOAL_HSV = (0.75, 0.45, 0.95)
 CHASSIS_RGB = (0.72, 0.72, 0.72)
 CUE_RGB = (1.0, 1.0, 1.0)
+RAISED_RGB = (0.45, 0.33, 0.22)
+#: Raised obstacles (seed2's upright fiberboards) and walls: height above the floor.
+RAISED_HEIGHT_M = 0.12
+#: A raised box covers this fraction of its cell's side (centered in the cell).
+RAISED_FILL = 0.8
+#: Thickness of the walls around the grid; their inner faces lie on the grid edge.
+WALL_THICKNESS_M = 0.02
+#: ``obstacles=`` choices: black floor cells (camera), raised boxes (sonar), or both.
+OBSTACLE_STYLES = ("floor", "raised", "both")
 
 
 def robot_hue_deg(k: int) -> float:
@@ -236,7 +250,8 @@ class World:
                  image_size: tuple[int, int] = (320, 240), seed: int = 0,
                  camera_model: CameraModel | None = None, watchdog_s: float = DEFAULT_WATCHDOG_S,
                  yaw0_rad: float = 0.0, camera_elevation_deg: float = 62.0,
-                 start_cells: list[Cell] | None = None) -> None:
+                 start_cells: list[Cell] | None = None, obstacles: str = "floor",
+                 walls: bool | None = None) -> None:
         if not 1 <= n_robots <= MAX_ROBOTS:
             raise ValueError(f"n_robots must be in 1..{MAX_ROBOTS}, got {n_robots}")
         width_px, height_px = image_size
@@ -244,6 +259,11 @@ class World:
             raise ValueError(f"image_size must be at least 16x16, got {image_size}")
         if not watchdog_s > 0.0:
             raise ValueError(f"watchdog_s must be positive, got {watchdog_s}")
+        if obstacles not in OBSTACLE_STYLES:
+            raise ValueError(f"obstacles must be one of {OBSTACLE_STYLES}, got {obstacles!r}")
+        self.obstacle_style = obstacles
+        #: Walls around the grid: on by default with raised obstacles.
+        self.walls = (obstacles != "floor") if walls is None else bool(walls)
         self.maze = maze
         self.frame = GridFrame(maze.rows, maze.cols, cell_size_m)
         self.n_robots = n_robots
@@ -262,6 +282,7 @@ class World:
                                     physicsClientId=cid)
         self._fiducials = fiducial_layout(self.frame)
         self._build_floor()
+        self._build_raised()
         cells = list(start_cells) if start_cells is not None else self._default_starts()
         if len(cells) < n_robots:
             raise ValueError(f"need {n_robots} start cells, got {len(cells)}")
@@ -318,7 +339,7 @@ class World:
                 rect = (x - cs / 2, y - cs / 2, x + cs / 2, y + cs / 2)
                 if (r, c) == self.maze.goal:
                     _quads_obj(d / "goal.obj", [rect], 0.0)
-                elif self.maze.obstacles[r, c]:
+                elif self.maze.obstacles[r, c] and self.obstacle_style != "raised":
                     black.append(rect)
                 else:
                     white.append(rect)
@@ -329,6 +350,34 @@ class World:
                 self._visual_body(d / f"{name}.obj", rgb)
         _discs_obj(d / "fiducials.obj", self._fiducials, FIDUCIAL_RADIUS_CELLS * cs, 0.0008)
         self._visual_body(d / "fiducials.obj", FIDUCIAL_RGB)
+
+    def _static_box(self, center_m: tuple[float, float, float],
+                    half_extents_m: tuple[float, float, float]) -> int:
+        cid = self._client
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half_extents_m),
+                                     physicsClientId=cid)
+        vis = p.createVisualShape(p.GEOM_BOX, halfExtents=list(half_extents_m),
+                                  rgbaColor=[*RAISED_RGB, 1.0], physicsClientId=cid)
+        return int(p.createMultiBody(baseMass=0, baseCollisionShapeIndex=col,
+                                     baseVisualShapeIndex=vis, basePosition=list(center_m),
+                                     physicsClientId=cid))
+
+    def _build_raised(self) -> None:
+        """Raised obstacle boxes and the walls around the grid (seed2 §5, Figure 6)."""
+        fr = self.frame
+        hz = RAISED_HEIGHT_M / 2.0
+        self._raised: list[int] = []
+        if self.obstacle_style != "floor":
+            half = RAISED_FILL * fr.cell_size_m / 2.0
+            for r, c in zip(*np.nonzero(self.maze.obstacles), strict=True):
+                x, y = fr.cell_center((int(r), int(c)))
+                self._raised.append(self._static_box((x, y, hz), (half, half, hz)))
+        if self.walls:
+            t = WALL_THICKNESS_M / 2.0
+            w, h = fr.width_m, fr.height_m
+            for cx, cy, hx, hy in ((w / 2, -t, w / 2 + 2 * t, t), (w / 2, h + t, w / 2 + 2 * t, t),
+                                   (-t, h / 2, t, h / 2), (w + t, h / 2, t, h / 2)):
+                self._raised.append(self._static_box((cx, cy, hz), (hx, hy, hz)))
 
     def _build_robots(self, cells: list[Cell], yaw0_rad: float) -> None:
         cid, d = self._client, self._dir
@@ -386,6 +435,20 @@ class World:
                           width_px=w, height_px=h, near_m=0.1, far_m=3.0 * dist)
 
     # ---------------------------------------------------------------- stepping and commands
+
+    @property
+    def client_id(self) -> int:
+        """The pybullet client of this world (for sensors such as :mod:`simworld.sonar`)."""
+        return self._client
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the surveyed floor grid (its layout, not its contents)."""
+        return (self.frame.rows, self.frame.cols)
+
+    def robot_body(self, robot: int) -> int:
+        """pybullet body id of robot ``robot``."""
+        return self._robots[robot]
 
     @property
     def sim_time_s(self) -> float:
@@ -456,6 +519,18 @@ class World:
             pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self._client)
             out[k, 0], out[k, 1] = pos[0], pos[1]
             out[k, 2] = p.getEulerFromQuaternion(orn)[2]
+        return out
+
+    def wheel_states(self) -> np.ndarray:
+        """True wheel joints ``(N, 2, 2) [robot, (left, right), (angle_rad, speed_rad_s)]``.
+
+        The angles are what wheel encoders count; the speeds are the ground truth that tests
+        use to check that robots have halted.
+        """
+        out = np.empty((self.n_robots, 2, 2))
+        for k, body in enumerate(self._robots):
+            for j, st in enumerate(p.getJointStates(body, [0, 1], physicsClientId=self._client)):
+                out[k, j, 0], out[k, j, 1] = st[0], st[1]
         return out
 
     def set_pose(self, robot: int, x_m: float, y_m: float, yaw_rad: float) -> None:

@@ -1,0 +1,476 @@
+"""The physical executor: real steps answered by camera, cell vision, control and radio (SPEC §7).
+
+This is central's ``--executor physical`` (seed1 §3): it is *not* given the maze. At start it
+calibrates the image->ground homography from the fiducials (seed1 eq. 2), finds the black
+obstacle cells and the goal by cell vision on the image warped to the ground, and acquires every
+robot by color. Then it executes step requests the way seed1's central computer did:
+
+- the robot's onboard sensor is simulated from the camera (seed1 §3.2): before moving, only the
+  cell ahead is checked, for an obstacle (cell vision: answer ``OBSTACLE``) or a robot (tracking
+  and the moves in flight: answer ``BLOCKED``, reason ``ROBOT_AHEAD``);
+- the remaining requests of a round (everything submitted since the last :meth:`advance`) are
+  arbitrated with :func:`central.arbitration.arbitrate` against the robots' measured cells and
+  the moves still in flight (their target cells are reserved, and the cell being left stays
+  occupied until arrival: ``allow_follow=False``, for physical safety) (SPEC §6);
+- a granted move drives the robot to the target cell's center with on/off position + PID heading
+  control over the radio link (seed1 §3.4); it completes when the controller reports arrival
+  inside its stop radius, and the cell reported is the one the camera measures;
+- the separation guard keeps robots apart between cells; a robot the tracker loses is stopped at
+  once and, after ``lost_limit_frames`` frames, its move is reported failed (``lost=True``);
+- :meth:`estop` halts every robot with one broadcast radio frame (within one control period) and
+  keeps them halted until released (:mod:`central.physical.estop`).
+
+The interface is non-blocking, for the step service (``central/service.py``): :meth:`submit`
+queues a request and returns; :meth:`advance` steps simulated time and returns the results that
+became ready. :func:`drive_agents` runs learning agents against any such executor with the same
+per-agent step logic as the in-process grid simulator :func:`fleet.sim.run_fleet`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from central.arbitration import Request, arbitrate
+from central.physical.cellvision import (
+    CellClass,
+    CellVisionConfig,
+    CellVisionResult,
+    classify_cells,
+)
+from central.physical.control import ControllerConfig, min_stop_radius_m
+from central.physical.estop import EStopLatch
+from central.physical.radio import control_rate_hz
+from fleet.grid import Cell, Outcome, step_cell
+from fleet.learner import BlockReason, DynaAgent, DynaQAgent, LegStats
+from fleet.sim import apply_message
+from simworld.closed_loop import ClosedLoop
+from simworld.geometry import GridFrame
+from simworld.world import WHEEL_RADIUS_M, World
+
+LINKS = ("radio", "ideal")
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The answer to one submitted step (the fields of a step reply)."""
+
+    agent: int
+    seq: int
+    outcome: Outcome
+    #: The robot's cell after the step, as measured (camera or odometry).
+    cell: Cell
+    is_goal: bool = False
+    reason: BlockReason | None = None
+    must_yield: bool = True
+    #: The robot was lost by its localization; it has been stopped and the step failed.
+    lost: bool = False
+    #: Simulated time from the start of the move to its end (0 for an immediate answer).
+    duration_s: float = 0.0
+
+
+class StepExecutor(Protocol):
+    """What the step service and :func:`drive_agents` need of an executor."""
+
+    def submit(self, agent: int, action: int, seq: int) -> None: ...
+
+    def advance(self, dt_s: float) -> list[StepResult]: ...
+
+    @property
+    def sim_time_s(self) -> float: ...
+
+
+@dataclass
+class ExecutorStats:
+    """Counters of a :class:`PhysicalExecutor` (simulated seconds unless the name says wall)."""
+
+    frames: int = 0
+    lost_robot_frames: int = 0
+    lost_reports: int = 0
+    submitted: int = 0
+    obstacle_answers: int = 0
+    blocked_answers: int = 0
+    moves: int = 0
+    move_time_s: float = 0.0
+    timeouts: int = 0
+    guard_stops: int = 0
+    estops: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    #: Mean wheel commands delivered per robot per second (the control frequency).
+    control_rate_hz: float = 0.0
+    min_distance_m: float = math.inf
+    deliveries: list[int] = field(default_factory=list)
+
+    @property
+    def mean_move_s(self) -> float:
+        return self.move_time_s / self.moves if self.moves else math.nan
+
+    @property
+    def sim_speed(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.nan
+
+
+@dataclass
+class _Move:
+    agent: int
+    seq: int
+    origin: Cell
+    target: Cell
+    t0_s: float
+    active_s: float = 0.0
+
+
+class PhysicalExecutor:
+    """Executes agents' real steps on the robots of a :class:`~simworld.world.World`.
+
+    Agent ``k`` drives robot ``k``. ``rank`` is the priority order handed to the arbitration
+    (``None``: seed1's rule, every robot in a conflict yields). ``link`` is ``radio`` (the
+    1200 bit/s round robin of seed1 §3.4) or ``ideal``. The world is used as the camera (frames,
+    fiducials, lens) and the wheel sink; the executor reads neither its maze nor its ground truth
+    (ground truth only feeds the ``min_distance_m`` statistic).
+    """
+
+    def __init__(self, source: World, n_robots: int, cell_size_m: float, *,
+                 grid_shape: tuple[int, int] | None = None,
+                 rank: Mapping[int, int] | None = None, link: str = "radio",
+                 camera_rate_hz: float = 10.0, loss_probability: float = 0.0,
+                 controller: ControllerConfig | None = None,
+                 guard_margin_m: float | None = 0.04, lost_limit_frames: int = 5,
+                 move_timeout_s: float = 30.0, vision: CellVisionConfig | None = None,
+                 seed: int = 0) -> None:
+        if link not in LINKS:
+            raise ValueError(f"link must be one of {LINKS}, got {link!r}")
+        if n_robots != source.n_robots:
+            raise ValueError(f"n_robots={n_robots} but the world has {source.n_robots} robots")
+        if not (math.isfinite(cell_size_m) and cell_size_m > 0.0):
+            raise ValueError(f"cell_size_m must be positive, got {cell_size_m}")
+        if lost_limit_frames < 1:
+            raise ValueError(f"lost_limit_frames must be >= 1, got {lost_limit_frames}")
+        if not move_timeout_s > 0.0:
+            raise ValueError(f"move_timeout_s must be positive, got {move_timeout_s}")
+        rows, cols = grid_shape if grid_shape is not None else source.grid_shape
+        self.frame = GridFrame(rows, cols, cell_size_m)
+        self.n = n_robots
+        self.rank = dict(rank) if rank is not None else None
+        self.link = link
+        cfg = controller or ControllerConfig()
+        period_s = 1.0 / camera_rate_hz
+        if link == "radio":
+            period_s = max(period_s, 1.0 / control_rate_hz(n_robots))
+        need_m = min_stop_radius_m(cfg.cruise_wheel_rad_s * WHEEL_RADIUS_M, period_s)
+        if controller is None:
+            cfg = ControllerConfig(stop_radius_m=max(cfg.stop_radius_m, 1.25 * need_m))
+        elif cfg.stop_radius_m < need_m:
+            raise ValueError(f"stop_radius_m={cfg.stop_radius_m} is below the safe "
+                             f"{need_m:.4f} m for a {period_s:.3f} s command period")
+        if cfg.stop_radius_m >= 0.3 * cell_size_m:
+            raise ValueError(f"stop_radius_m={cfg.stop_radius_m:.4f} is too large for "
+                             f"{cell_size_m} m cells (link {link}, {n_robots} robots)")
+        self.controller_config = cfg
+        self.command_period_s = period_s
+        self.lost_limit_frames = int(lost_limit_frames)
+        self.move_timeout_s = float(move_timeout_s)
+        self._wall0 = time.perf_counter()
+        self.loop = ClosedLoop(source, camera_rate_hz=camera_rate_hz, ideal_link=link == "ideal",
+                               loss_probability=loss_probability, controller=cfg,
+                               guard_margin_m=guard_margin_m, seed=seed, halt_lost=True)
+        self.world = source
+        image = source.render()
+        first = self.loop.tracker.update(image)
+        self.loop.last = first
+        self.loop.poses = first.poses
+        if first.lost.any():
+            raise RuntimeError(f"robots {np.flatnonzero(first.lost).tolist()} not found in the "
+                               f"first camera frame")
+        self.vision: CellVisionResult = classify_cells(image, self.loop.calibration, self.frame,
+                                                       vision)
+        self._cell: list[Cell] = [self._measured_cell(k) for k in range(self.n)]
+        for k, c in enumerate(self._cell):
+            if not self.frame.contains(c) or self.vision.classes[c] == CellClass.OBSTACLE:
+                raise RuntimeError(f"robot {k} stands on {c}, which is not a free cell")
+        self.estop_latch = EStopLatch()
+        self._pending: list[tuple[int, int, int]] = []
+        self._moves: dict[int, _Move] = {}
+        self._lost_reported = np.zeros(self.n, dtype=bool)
+        self._due_s = source.sim_time_s
+        self._stats = ExecutorStats()
+
+    # ---------------------------------------------------------------- what central sees
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.world.sim_time_s
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        """Obstacle cells found by cell vision, ``bool[row, col]``."""
+        return np.asarray(self.vision.obstacles)
+
+    @property
+    def goal(self) -> Cell | None:
+        """The goal cell found by cell vision."""
+        return self.vision.goal
+
+    def _measured_cell(self, k: int) -> Cell:
+        x, y = float(self.loop.poses[k, 0]), float(self.loop.poses[k, 1])
+        return self.frame.cell_of(x, y)
+
+    def poses(self) -> np.ndarray:
+        """Latest camera poses ``(N, 3) [x_m, y_m, yaw_rad]``."""
+        return np.asarray(self.loop.poses).copy()
+
+    def positions(self) -> dict[int, Cell]:
+        """Measured cell of every robot (the last known one for a lost robot)."""
+        return {k: self._measured_cell(k) for k in range(self.n)}
+
+    def busy(self, agent: int) -> bool:
+        """Has ``agent`` a step submitted or in flight?"""
+        return agent in self._moves or any(a == agent for a, _, _ in self._pending)
+
+    def stats(self) -> ExecutorStats:
+        s = self._stats
+        ls = self.loop.stats
+        s.frames = ls.frames
+        s.lost_robot_frames = ls.lost_robot_frames
+        s.guard_stops = ls.guard_stops
+        s.min_distance_m = ls.min_distance_m
+        s.sim_time_s = self.world.sim_time_s
+        s.wall_time_s = time.perf_counter() - self._wall0
+        s.deliveries = [int(d) for d in ls.deliveries]
+        s.control_rate_hz = (float(np.mean(ls.deliveries)) / s.sim_time_s
+                             if s.sim_time_s > 0 else 0.0)
+        s.estops = self.estop_latch.engagements
+        return s
+
+    # ---------------------------------------------------------------- requests
+
+    def submit(self, agent: int, action: int, seq: int) -> None:
+        """Queue agent ``agent``'s real step ``action``; its result comes from :meth:`advance`."""
+        if not 0 <= agent < self.n:
+            raise ValueError(f"agent must be in 0..{self.n - 1}, got {agent}")
+        if not 0 <= action < 4:
+            raise ValueError(f"action must be in 0..3, got {action}")
+        if self.busy(agent):
+            raise ValueError(f"agent {agent} already has a step in progress (seq {seq})")
+        self._pending.append((agent, int(action), int(seq)))
+        self._stats.submitted += 1
+
+    def estop(self, on: bool, source: str = "operator") -> None:
+        """Engage (``on``) or release the emergency stop held by ``source``."""
+        t = self.world.sim_time_s
+        if on:
+            if self.estop_latch.engage(t, source):
+                self.loop.broadcast_stop()
+        elif self.estop_latch.release(t, source):
+            self.loop.resume()
+
+    @property
+    def estopped(self) -> bool:
+        return self.estop_latch.engaged
+
+    def _answer(self, agent: int, seq: int, outcome: Outcome, cell: Cell,
+                reason: BlockReason | None = None, must_yield: bool = True,
+                lost: bool = False) -> StepResult:
+        if outcome == Outcome.OBSTACLE:
+            self._stats.obstacle_answers += 1
+        elif outcome == Outcome.BLOCKED:
+            self._stats.blocked_answers += 1
+        return StepResult(agent, seq, outcome, cell, False, reason, must_yield, lost)
+
+    def _start_requests(self) -> list[StepResult]:
+        """Sensor checks and arbitration of the round's requests; starts the granted moves."""
+        if not self._pending or self.estop_latch.engaged:
+            return []  # held during an emergency stop, answered after release
+        pending, self._pending = self._pending, []
+        out: list[StepResult] = []
+        for k in range(self.n):
+            if k not in self._moves and not self.loop.lost[k]:
+                self._cell[k] = self._measured_cell(k)
+        positions = {k: self._cell[k] for k in range(self.n)}
+        in_flight = {k: m.target for k, m in self._moves.items()}
+        requests: list[Request] = []
+        actions: dict[int, tuple[int, int]] = {}
+        for agent, action, seq in pending:
+            here = self._cell[agent]
+            if self._lost_reported[agent] or self.loop.lost[agent]:
+                out.append(self._answer(agent, seq, Outcome.BLOCKED, here,
+                                        BlockReason.ROBOT_AHEAD, True, lost=True))
+                continue
+            target = step_cell(here, action)
+            if (not self.frame.contains(target)
+                    or self.vision.classes[target] == CellClass.OBSTACLE):
+                out.append(self._answer(agent, seq, Outcome.OBSTACLE, here))
+                continue
+            requests.append(Request(agent, here, target))
+            actions[agent] = (action, seq)
+        verdicts = arbitrate(requests, positions, rank=self.rank, in_flight=in_flight,
+                             allow_follow=False) if requests else {}
+        t = self.world.sim_time_s
+        for r in requests:
+            v = verdicts[r.agent]
+            seq = actions[r.agent][1]
+            if v.granted:
+                x, y = self.frame.cell_center(r.target)
+                self.loop.controllers[r.agent].set_target(x, y)
+                self._moves[r.agent] = _Move(r.agent, seq, r.cell, r.target, t)
+            else:
+                out.append(self._answer(r.agent, seq, Outcome.BLOCKED, r.cell, v.reason,
+                                        v.must_yield))
+        return out
+
+    # ---------------------------------------------------------------- time
+
+    def advance(self, dt_s: float) -> list[StepResult]:
+        """Run ``dt_s`` of simulated time (whole camera frames); returns the results ready.
+
+        Requests submitted before the call are answered or started first, so ``advance(0.0)``
+        returns every immediate answer (obstacle, blocked) without moving time.
+        """
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        self._due_s = max(self._due_s, self.world.sim_time_s) + dt_s
+        out = self._start_requests()
+        fp = self.loop.frame_period_s
+        while self.world.sim_time_s + fp <= self._due_s + 1e-9:
+            self.loop.step_frame()
+            out.extend(self._after_frame(fp))
+        return out
+
+    def _after_frame(self, frame_period_s: float) -> list[StepResult]:
+        out: list[StepResult] = []
+        res = self.loop.last
+        assert res is not None
+        t = self.world.sim_time_s
+        for k in range(self.n):
+            if res.frames_lost[k] >= self.lost_limit_frames and not self._lost_reported[k]:
+                self._lost_reported[k] = True
+                self._stats.lost_reports += 1
+                x, y = float(self.loop.poses[k, 0]), float(self.loop.poses[k, 1])
+                self.loop.controllers[k].set_target(x, y)  # give up the move
+                move = self._moves.pop(k, None)
+                if move is not None:
+                    out.append(self._answer(k, move.seq, Outcome.BLOCKED, self._cell[k],
+                                            BlockReason.ROBOT_AHEAD, True, lost=True))
+            elif res.frames_lost[k] == 0 and self._lost_reported[k]:
+                self._lost_reported[k] = False  # re-acquired: it may be asked to move again
+                self._cell[k] = self._measured_cell(k)
+        if self.estop_latch.engaged:
+            return out
+        for k, move in list(self._moves.items()):
+            move.active_s += frame_period_s
+            arrived = self.loop.controllers[k].arrived
+            if not arrived and move.active_s < self.move_timeout_s:
+                continue
+            if not arrived:
+                self._stats.timeouts += 1
+                x, y = float(self.loop.poses[k, 0]), float(self.loop.poses[k, 1])
+                self.loop.controllers[k].set_target(x, y)
+            del self._moves[k]
+            cell = self._measured_cell(k)
+            self._cell[k] = cell
+            self._stats.moves += 1
+            self._stats.move_time_s += t - move.t0_s
+            out.append(StepResult(k, move.seq, Outcome.MOVED, cell, cell == self.vision.goal,
+                                  None, True, False, t - move.t0_s))
+        return out
+
+
+# ------------------------------------------------------------------------------------ driver
+
+Agent = DynaAgent | DynaQAgent
+
+
+@dataclass
+class DriveResult:
+    """What :func:`drive_agents` did: per agent its legs, and whether it ran out of time."""
+
+    legs: list[list[LegStats]]
+    unfinished: list[bool]
+    results: int
+    sim_time_s: float
+    messages: int = 0
+
+
+def drive_agents(executor: StepExecutor, agents: Sequence[Agent], legs: int,
+                 max_sim_s: float, step_s: float = 0.1,
+                 max_decisions_per_leg: int = 100_000) -> DriveResult:
+    """Run ``agents`` (agent ``k`` on robot ``k``) until each has done ``legs`` legs.
+
+    The per-agent logic is :func:`fleet.sim.run_fleet`'s: decide; submit; observe the answer;
+    deliver the agent's messages at once to every other agent still running (a loss-free
+    channel); stop after the last leg, else plan; decide again. A wait (``-1``) still plans and
+    retries on the next advance. So a single agent sees exactly the grid run's outcomes when the
+    executor answers like the maze, and learns exactly the same tables. An agent stops, as
+    unfinished, after ``max_decisions_per_leg`` decisions in one leg or at ``max_sim_s``.
+    """
+    if legs < 1:
+        raise ValueError(f"legs must be at least 1, got {legs}")
+    n = len(agents)
+    seq = [0] * n
+    action = [-1] * n
+    waiting = [False] * n
+    done = [False] * n
+    stuck = [False] * n
+    results = 0
+    messages = 0
+    t_end = executor.sim_time_s + max_sim_s
+
+    def kick(k: int) -> None:
+        a = agents[k].decide()
+        if a < 0:
+            agents[k].plan()
+            return
+        seq[k] += 1
+        action[k] = a
+        waiting[k] = True
+        executor.submit(k, a, seq[k])
+
+    while not all(done) and executor.sim_time_s < t_end:
+        for k in range(n):
+            if not done[k] and not waiting[k]:
+                if agents[k].leg.decisions >= max_decisions_per_leg:
+                    done[k] = stuck[k] = True
+                    continue
+                kick(k)
+        got = executor.advance(0.0)
+        if not got:
+            got = executor.advance(step_s)
+        for r in got:
+            k = r.agent
+            if not waiting[k] or r.seq != seq[k]:
+                continue
+            waiting[k] = False
+            results += 1
+            agent = agents[k]
+            if r.outcome == Outcome.MOVED:
+                msgs = agent.observe(action[k], Outcome.MOVED, r.cell, r.is_goal)
+            elif r.outcome == Outcome.OBSTACLE:
+                msgs = agent.observe(action[k], Outcome.OBSTACLE)
+            else:
+                msgs = agent.observe(action[k], Outcome.BLOCKED,
+                                     reason=r.reason if r.reason is not None
+                                     else BlockReason.ROBOT_AHEAD, must_yield=r.must_yield)
+            for msg in msgs:
+                messages += 1
+                for j in range(n):
+                    if j != k and not done[j]:
+                        apply_message(agents[j], msg)
+            if agent.legs_done >= legs:
+                done[k] = True
+            else:
+                agent.plan()
+    out_legs = []
+    for k, agent in enumerate(agents):
+        lg = list(agent.completed[:legs])
+        if not done[k] or stuck[k]:
+            lg.append(agent.leg)
+        out_legs.append(lg)
+    unfinished = [stuck[k] or not done[k] for k in range(n)]
+    return DriveResult(out_legs, unfinished, results, executor.sim_time_s, messages)

@@ -62,7 +62,11 @@ def plan_rate(agent: DynaAgent, real_steps: int) -> float:
     return n / (time.perf_counter() - t0)
 
 
-def experiment_wall_s() -> float:
+def experiment_wall_s() -> tuple[float, float]:
+    """Wall seconds of the command, and the CPU seconds its processes used."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "fleet.cli", "experiment", "--maze",
                str(ROOT / "mazes/two_robot.maze"), "--agents", "1,2", "--trials", "10",
@@ -70,7 +74,10 @@ def experiment_wall_s() -> float:
                "none", "--no-figures"]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-        return time.perf_counter() - t0
+        wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
 
 
 def main() -> None:
@@ -88,10 +95,16 @@ def main() -> None:
         slow = rate(kernels.hypothetical_steps.py_func, agent, 50_000)
         lines.append(f"| {Path(maze_file).stem} | {fast:,.0f} | {plan:,.0f} | {slow:,.0f} | "
                      f"{fast / slow:.0f}x |")
-    wall = experiment_wall_s()
+    import os
+
+    load_before = os.getloadavg()[0]
+    wall, cpu = experiment_wall_s()
     lines += ["", "`dynafleet experiment --maze mazes/two_robot.maze --agents 1,2 --trials 10 "
               "--runs 100 --planning 100` (default preset, all cores, including process start "
-              f"and numba cache load): **{wall:.1f} s** wall (target < 30 s)."]
+              f"and numba cache load): **{wall:.1f} s** wall (target < 30 s), {cpu:.1f} CPU "
+              f"seconds in all, i.e. {cpu / (os.cpu_count() or 1):.1f} s of wall time when its "
+              f"{os.cpu_count()} cores are its own; load average before the run "
+              f"{load_before:.1f}."]
     print("\n".join(lines))
 
 

@@ -425,6 +425,11 @@ class AgentNode:
         out = {k: v for k, v in self.counters.items() if v >= 0}
         out.update({f"rejected_{k}": v for k, v in self.rejections.snapshot().items()})
         out["rejected"] = self.rejections.total
+        a = self.learner
+        if a is not None:  # conflicts so far, for the monitor and the live view
+            legs = [*a.completed, a.leg]
+            out["deadlocks"] = sum(s.deadlocks for s in legs)
+            out["robot_blocks"] = sum(s.robot_blocks for s in legs)
         return out
 
     def publish_progress(self, force: bool = False, finished: bool = False) -> None:

@@ -16,6 +16,14 @@ The monitor watches each agent's liveliness token and takes a dead agent off the
 grace period; an agent that has finished its trials leaves the floor itself. ``status`` answers
 per-agent leg, counters and central's own counters. Every received message is validated
 (:mod:`fleet.messages`); a bad one is counted and dropped.
+
+``dynafleet central --executor physical --agents N`` (SPEC §7) is not given the maze: it drives
+the world process (:mod:`simworld.process`) in lock-step through
+:class:`central.physical.zenoh_source.ZenohWorld` and answers steps with
+:class:`central.physical.executor.PhysicalExecutor` (camera, tracking, cell vision, control).
+A step that starts a move is *held* (its query is answered when the move ends; a retry of the
+same seq joins the held ones), so agents need no new status. ``dynafleet stop`` raises or
+releases the emergency stop on the fleet's stop key (:mod:`central.estop`).
 """
 
 from __future__ import annotations
@@ -38,13 +46,23 @@ from fleet.grid import Cell, Outcome, step_cell
 from fleet.learner import PRESETS, BlockReason
 from fleet.maze import Maze, MazeError, load_maze
 
+EXECUTORS = ("grid", "physical")
+
+
+class _Held(bytes):
+    """The type of :data:`HELD`."""
+
+
+#: A handler's answer meaning "the query is held; it is answered (and dropped) later".
+HELD = _Held()
+
 
 @dataclass(frozen=True)
 class CentralConfig:
     """Everything one central process needs."""
 
-    maze: Path
-    """Maze file of the grid executor (only central reads it)."""
+    maze: Path | None
+    """Maze file of the grid executor (only central reads it); none for ``physical``."""
     fleet: str = "dynafleet"
     """Fleet name: the key prefix ``dynafleet/<fleet>/``."""
     connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
@@ -63,14 +81,30 @@ class CentralConfig:
     status_file: Path | None = None
     """Final status written here (JSON) at exit."""
     lease_ms: int = 2000
+    link: str = "ideal"
+    """Physical executor: the radio link model, ``radio`` or ``ideal``."""
+    camera_hz: float | None = None
+    """Physical executor: camera rate (default: the world's)."""
+    cruise_wheel_rad_s: float = 4.0
+    """Physical executor: the controller's cruise wheel speed."""
+    world_wait_s: float = 60.0
+    """Physical executor: how long to wait for the world process at start."""
 
     def __post_init__(self) -> None:
         m.check_fleet(self.fleet)
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
-        if self.executor != "grid":
+        if self.executor not in EXECUTORS:
             raise ValueError(f"central's executor {self.executor!r} is not available here; "
-                             f"use --executor grid")
+                             f"use one of {', '.join(EXECUTORS)}")
+        if self.executor == "grid" and self.maze is None:
+            raise ValueError("the grid executor needs --maze FILE")
+        if self.executor == "physical" and self.agents is None:
+            raise ValueError("the physical executor needs --agents N")
+        if self.link not in ("radio", "ideal"):
+            raise ValueError(f"link must be radio or ideal, got {self.link!r}")
+        if not (0.5 <= self.cruise_wheel_rad_s <= 20.0):
+            raise ValueError(f"cruise must be in [0.5, 20] rad/s, got {self.cruise_wheel_rad_s}")
         if not 0.0 <= self.grace_s <= 3600.0:
             raise ValueError(f"grace_s must be in [0, 3600], got {self.grace_s}")
 
@@ -101,6 +135,7 @@ class StepService:
         if not 1 <= agents <= len(maze.starts):
             raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {agents}")
         self.maze = maze
+        self.grid_shape = (maze.rows, maze.cols)
         self.n_agents = agents
         self.rank = rank
         self.records = {k: AgentRecord(maze.starts[k], maze.starts[k]) for k in range(agents)}
@@ -272,7 +307,7 @@ class CentralNode:
         self.dead_since: dict[int, float] = {}
         self._alive_lock = threading.Lock()
         self._status_seq = 0
-        self.shape = (service.maze.rows, service.maze.cols)
+        self.shape = service.grid_shape
         f = config.fleet
         self._decls = [
             session.declare_queryable(m.key_step(f), self._guard(self._on_step)),
@@ -288,9 +323,12 @@ class CentralNode:
     # -- callbacks (no blocking, no zenoh calls besides the reply) ------------------------------
     def _guard(self, handler: Callable[[Any], bytes | None]) -> Callable[[Any], None]:
         def cb(query: Any) -> None:
+            held = False
             try:
                 out = handler(query)
-                if out is not None:
+                if out is HELD:
+                    held = True  # answered and dropped by whoever holds it
+                elif out is not None:
                     query.reply(query.key_expr, out)
             except m.Rejected as exc:
                 self.rejections.count(exc.reason)
@@ -298,7 +336,8 @@ class CentralNode:
                 self.rejections.count("internal")
                 print(f"central: error answering {query.key_expr}: {exc!r}", file=sys.stderr)
             finally:
-                query.drop()
+                if not held:
+                    query.drop()
         return cb
 
     def _payload(self, query: Any) -> bytes:
@@ -401,10 +440,13 @@ class CentralNode:
 def main(config: CentralConfig, stop: threading.Event | None = None,
          install_signals: bool = True) -> int:
     """Run central until SIGTERM/SIGINT (or ``stop`` is set). Returns the exit code."""
+    if config.executor == "physical":
+        return main_physical(config, stop, install_signals)
     import zenoh
 
     from fleet.transport import client_config
 
+    assert config.maze is not None
     maze = load_maze(config.maze)
     agents = config.agents if config.agents is not None else len(maze.starts)
     service = StepService(maze, agents, rank_for(config.preset, agents), config.journal)
@@ -446,6 +488,284 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
     return 0
 
 
+# ------------------------------------------------------------------------ physical executor
+
+
+@dataclass
+class _HeldQuery:
+    query: Any
+    t: float
+
+
+class PhysicalStepService(StepService):
+    """The step service over a :class:`~central.physical.executor.PhysicalExecutor` (SPEC §7).
+
+    Central is not given the maze: the grid comes from the world's survey, obstacles from cell
+    vision and each agent's start cell from tracking. Exactly-once is the grid service's rule
+    (``seq == last + 1`` executes, ``seq == last`` replays, anything else is refused), with one
+    more state: a step whose move is in flight. Its query (and every retry of the same seq) is
+    *held* and answered when the move ends; the answer is journaled before it is sent, and from
+    then on replayed. The executor is touched only by :meth:`pump` (central's loop thread);
+    zenoh callbacks only queue work, so a callback never waits on the world.
+    """
+
+    #: Held queries kept per in-flight step (older ones have timed out at the agent).
+    MAX_HELD = 4
+
+    def __init__(self, executor: Any, agents: int, journal: Path | None = None) -> None:
+        if not 1 <= agents <= executor.n:
+            raise MazeError(f"the world has {executor.n} robots, not {agents}")
+        self.executor = executor
+        self.maze = None  # type: ignore[assignment]
+        self.grid_shape = (executor.frame.rows, executor.frame.cols)
+        self.n_agents = agents
+        self.rank = executor.rank
+        starts = executor.positions()
+        self.records = {k: AgentRecord(starts[k], starts[k]) for k in range(agents)}
+        self.lock = threading.Lock()
+        self.counters = {"executed": 0, "replayed": 0, "refused": 0, "journal_replayed": 0,
+                         "held": 0, "held_dropped": 0, "estop_requests": 0}
+        self._inflight: dict[int, int] = {}
+        self._submit: list[tuple[int, int, int]] = []
+        self._held: dict[tuple[int, int], list[_HeldQuery]] = {}
+        self._estop: list[tuple[bool, str]] = []
+        self._journal = None
+        if journal is not None:
+            if journal.exists():
+                self._replay(journal)
+            self._journal = open(journal, "a", encoding="utf-8")  # noqa: SIM115
+
+    def _free(self, cell: Cell) -> bool:
+        r, c = cell
+        rows, cols = self.grid_shape
+        return 0 <= r < rows and 0 <= c < cols and not bool(self.executor.obstacles[r, c])
+
+    def hello(self, msg: m.Hello) -> m.Assign:
+        with self.lock:
+            rec = self.records[msg.sender]
+            rec.on_floor, rec.joined, rec.finished = True, True, False
+            self._log({"e": "join", "a": msg.sender, "c": list(rec.cell), "q": rec.last_seq})
+            return m.Assign(m.CENTRAL_ID, msg.seq, msg.sender, self.grid_shape[0],
+                            self.grid_shape[1], rec.start, rec.cell, rec.last_seq,
+                            self.n_agents)
+
+    def step_or_hold(self, msg: m.StepRequest, query: Any) -> m.StepReply | None:
+        """The answer now, or None when ``query`` is held until the move is done."""
+        k = msg.sender
+        with self.lock:
+            rec = self.records[k]
+            if not rec.joined:
+                return self._refuse(rec, k, msg.seq, "unknown_agent")
+            if msg.seq == rec.last_seq and rec.last_reply is not None:
+                rec.replayed += 1
+                self.counters["replayed"] += 1
+                return rec.last_reply
+            if self._inflight.get(k) != msg.seq:
+                if msg.seq != rec.last_seq + 1 or k in self._inflight:
+                    return self._refuse(rec, k, msg.seq, "stale")
+                if msg.cell != rec.cell:
+                    return self._refuse(rec, k, msg.seq, "wrong_cell")
+                if not rec.on_floor:
+                    rec.on_floor, rec.finished = True, False
+                    self._log({"e": "join", "a": k, "c": list(rec.cell), "q": rec.last_seq})
+                self._inflight[k] = msg.seq
+                self._submit.append((k, msg.action, msg.seq))
+            held = self._held.setdefault((k, msg.seq), [])
+            held.append(_HeldQuery(query, time.monotonic()))
+            self.counters["held"] += 1
+            dropped = held[:-self.MAX_HELD]
+            del held[:-self.MAX_HELD]
+            self.counters["held_dropped"] += len(dropped)
+        for h in dropped:
+            _drop(h.query)
+        return None
+
+    def request_estop(self, on: bool, source: str) -> None:
+        with self.lock:
+            self._estop.append((on, source))
+            self.counters["estop_requests"] += 1
+
+    def busy(self) -> bool:
+        with self.lock:
+            return bool(self._inflight or self._submit)
+
+    def pump(self, dt_s: float) -> list[tuple[Any, bytes]]:
+        """Loop thread: submit, advance the executor ``dt_s``, finish the steps that ended.
+
+        Returns the held queries to answer, with their answers (sent by the caller, outside the
+        lock).
+        """
+        ex = self.executor
+        with self.lock:
+            submit, self._submit = self._submit, []
+            estop, self._estop = self._estop, []
+        for on, source in estop:
+            ex.estop(on, source)
+        for k, action, seq in submit:
+            try:
+                ex.submit(k, action, seq)
+            except ValueError as exc:  # cannot happen with one step in flight per agent
+                print(f"central: step {seq} of agent {k} not submitted: {exc}", file=sys.stderr)
+                with self.lock:
+                    self._inflight.pop(k, None)
+        results = ex.advance(dt_s)
+        out: list[tuple[Any, bytes]] = []
+        with self.lock:
+            for r in results:
+                rec = self.records.get(r.agent)
+                if rec is None or self._inflight.get(r.agent) != r.seq:
+                    continue
+                del self._inflight[r.agent]
+                reason = r.reason if r.reason is not None else BlockReason.ROBOT_AHEAD
+                reply = m.StepReply(m.CENTRAL_ID, r.seq, r.agent, int(r.outcome), r.cell,
+                                    bool(r.is_goal), int(reason), bool(r.must_yield))
+                self._log({"e": "step", "a": r.agent, "q": r.seq, "o": int(r.outcome),
+                           "c": list(r.cell), "g": bool(r.is_goal), "r": int(reason),
+                           "y": bool(r.must_yield)})
+                rec.cell, rec.last_seq, rec.last_reply = r.cell, r.seq, reply
+                rec.executed += 1
+                self.counters["executed"] += 1
+                data = m.encode(reply)
+                for h in self._held.pop((r.agent, r.seq), []):
+                    out.append((h.query, data))
+        return out
+
+    def release_held(self) -> None:
+        """Drop every held query (at exit): the agents retry against the next central."""
+        with self.lock:
+            held, self._held = self._held, {}
+        for hs in held.values():
+            for h in hs:
+                _drop(h.query)
+
+
+def _drop(query: Any) -> None:
+    try:
+        query.drop()
+    except Exception:
+        pass
+
+
+class PhysicalCentralNode(CentralNode):
+    """Central's zenoh side for the physical executor: held step queries and the e-stop key."""
+
+    service: PhysicalStepService
+
+    def __init__(self, config: CentralConfig, session: Any,
+                 service: PhysicalStepService) -> None:
+        super().__init__(config, session, service)
+        self._decls.append(session.declare_queryable(m.key_estop(config.fleet),
+                                                     self._guard(self._on_estop)))
+
+    def _on_step(self, query: Any) -> bytes:
+        msg = self._decode_keyed(query, m.StepRequest)
+        assert isinstance(msg, m.StepRequest)
+        reply = self.service.step_or_hold(msg, query)
+        return HELD if reply is None else m.encode(reply)
+
+    def _on_estop(self, query: Any) -> bytes:
+        msg = m.decode(self._payload(query), m.EStop, agents=self.service.n_agents)
+        assert isinstance(msg, m.EStop)
+        self.service.request_estop(msg.on, msg.source)
+        print(f"central: emergency stop {'raised' if msg.on else 'released'} by "
+              f"{msg.source!r}", flush=True)
+        return m.encode(m.Ack(m.CENTRAL_ID, msg.seq, 0))
+
+
+def answer(replies: list[tuple[Any, bytes]]) -> None:
+    """Send the answers of held queries and drop them (an expired query is simply dropped)."""
+    for query, data in replies:
+        try:
+            query.reply(query.key_expr, data)
+        except Exception:
+            pass
+        finally:
+            _drop(query)
+
+
+def main_physical(config: CentralConfig, stop: threading.Event | None = None,
+                  install_signals: bool = True) -> int:
+    """``central --executor physical``: the world over zenoh, tracked by camera (SPEC §7)."""
+    import typing
+
+    import zenoh
+
+    from central.physical.control import ControllerConfig
+    from central.physical.executor import PhysicalExecutor
+    from central.physical.zenoh_source import WorldUnavailable, ZenohWorld
+    from fleet.transport import client_config
+    from simworld.world import World
+
+    assert config.agents is not None
+    stop = stop or threading.Event()
+    if install_signals:
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            stop.set()
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
+    service: PhysicalStepService | None = None
+    node: PhysicalCentralNode | None = None
+    rc = 0
+    try:
+        with zenoh.open(conf) as session:
+            src = ZenohWorld(session, config.fleet, wait_s=config.world_wait_s)
+            hz = config.camera_hz or src.camera_hz
+            ex = PhysicalExecutor(
+                typing.cast(World, src), src.n_robots, src.frame.cell_size_m,
+                rank=rank_for(config.preset, src.n_robots), link=config.link,
+                camera_rate_hz=hz,
+                controller=ControllerConfig(cruise_wheel_rad_s=config.cruise_wheel_rad_s,
+                                            stop_radius_m=0.02))
+            service = PhysicalStepService(ex, config.agents, config.journal)
+            node = PhysicalCentralNode(config, session, service)
+            print(f"central: fleet {config.fleet!r}, physical executor, grid "
+                  f"{service.grid_shape[0]}x{service.grid_shape[1]}, {config.agents} agents, "
+                  f"starts {[r.start for r in service.records.values()]}, goal {ex.goal}, "
+                  f"link {config.link}, {hz:g} Hz", flush=True)
+            started = time.monotonic()
+            last_sweep = 0.0
+            fp = 1.0 / hz
+            while not stop.is_set():
+                busy = service.busy() or ex.estopped
+                try:
+                    answer(service.pump(fp if busy else 0.0))
+                except WorldUnavailable as exc:
+                    print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
+                    rc = 1
+                    break
+                if not busy:
+                    stop.wait(0.002)
+                if time.monotonic() - last_sweep > 0.05:
+                    last_sweep = time.monotonic()
+                    for k in node.sweep(started):
+                        print(f"central: agent {k} is gone, its cell is free", flush=True)
+            st = ex.stats()
+            print(f"central: {st.moves} moves, {st.frames} frames, sim {st.sim_time_s:.1f} s, "
+                  f"sim speed {st.sim_speed:.2f}x, {st.estops} e-stops, {st.timeouts} move "
+                  f"timeouts, {st.lost_reports} lost, {st.guard_stops} guard stops, "
+                  f"{st.blocked_answers} blocked, min distance {st.min_distance_m:.3f} m",
+                  flush=True)
+            with service.lock:
+                service.counters.update({"moves": st.moves, "move_timeouts": st.timeouts,
+                                         "lost_reports": st.lost_reports,
+                                         "guard_stops": st.guard_stops, "frames": st.frames})
+            service.release_held()
+            node.close()
+            if config.status_file is not None:
+                st_all = service.status(node.rejections.snapshot(), set(node.alive))
+                tmp = config.status_file.with_suffix(".tmp")
+                tmp.write_text(json.dumps(st_all, indent=1, default=str), encoding="utf-8")
+                tmp.replace(config.status_file)
+            service.close()
+            if install_signals:
+                exit_watchdog(rc, CLOSE_TIMEOUT_S)
+    finally:
+        if service is not None:
+            service.close()
+    return rc
+
+
 def query_status(session: Any, fleet: str, timeout_s: float = 2.0) -> m.Status | None:
     """Ask central for its status; None when no central answered."""
     payload = m.encode(m.StatusRequest(m.CENTRAL_ID, 0))
@@ -467,9 +787,16 @@ def cli_main(argv: list[str]) -> int:
     from fleet.cliutil import Parser, non_negative_int
     from fleet.transport import check_endpoint
 
-    p = Parser(prog="dynafleet central", description="The central process (grid executor).")
-    p.add_argument("--maze", required=True, help="maze file")
-    p.add_argument("--executor", default="grid", choices=["grid"])
+    p = Parser(prog="dynafleet central", description="The central process (grid or physical "
+               "executor).")
+    p.add_argument("--maze", default=None, help="maze file (grid executor only)")
+    p.add_argument("--executor", default="grid", choices=list(EXECUTORS))
+    p.add_argument("--link", default="ideal", choices=["ideal", "radio"],
+                   help="physical: radio link model")
+    p.add_argument("--camera-hz", type=float, default=None, help="physical: camera rate "
+                   "(default: the world's)")
+    p.add_argument("--cruise", type=float, default=4.0,
+                   help="physical: cruise wheel speed, rad/s")
     p.add_argument("--fleet", default="dynafleet", help="fleet name (key prefix)")
     p.add_argument("--router", action="append", default=None,
                    help="router endpoint to connect to (repeatable), default tcp/127.0.0.1:7447")
@@ -484,12 +811,14 @@ def cli_main(argv: list[str]) -> int:
     try:
         connect = tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"]))
         config = CentralConfig(
-            maze=Path(a.maze), fleet=a.fleet, connect=connect,
+            maze=Path(a.maze) if a.maze else None, fleet=a.fleet, connect=connect,
             zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, preset=a.preset,
             agents=a.agents or None, journal=Path(a.journal) if a.journal else None,
-            grace_s=a.grace, status_file=Path(a.status_file) if a.status_file else None)
+            grace_s=a.grace, status_file=Path(a.status_file) if a.status_file else None,
+            executor=a.executor, link=a.link, camera_hz=a.camera_hz,
+            cruise_wheel_rad_s=a.cruise)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if not Path(a.maze).exists():
+    if a.maze is not None and not Path(a.maze).exists():
         raise MazeError(f"{a.maze}: no such maze file")
     return main(config)

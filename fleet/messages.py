@@ -160,6 +160,21 @@ class StepReply:
     last_seq: int = 0
 
 
+#: Every ``StepReply.status`` a receiver accepts.
+STEP_STATUSES = ("ok", "stale", "wrong_cell", "unknown_agent", "off_floor")
+
+
+@dataclass(frozen=True)
+class EStop:
+    """operator -> central: raise (``on``) or release the fleet's emergency stop (SPEC §7)."""
+
+    TAG: ClassVar[str] = "estop"
+    sender: int
+    seq: int
+    on: bool
+    source: str = "operator"
+
+
 @dataclass(frozen=True)
 class Leave:
     """agent -> central: I finished my trials, take me off the floor."""
@@ -237,10 +252,10 @@ class Status:
 
 
 Message = (Hello | Assign | StepRequest | StepReply | Leave | Ack | DiscoveryMsg | ValueMsg
-           | Progress | StatusRequest | Status)
+           | Progress | StatusRequest | Status | EStop)
 _TYPES: dict[str, type] = {c.TAG: c for c in (Hello, Assign, StepRequest, StepReply, Leave, Ack,
                                                DiscoveryMsg, ValueMsg, Progress,
-                                               StatusRequest, Status)}
+                                               StatusRequest, Status, EStop)}
 _SHORT = {"sender": "s", "seq": "q"}
 
 
@@ -364,8 +379,7 @@ def decode(data: bytes | bytearray, expect: type | tuple[type, ...] | None = Non
         msg = StepReply(sender, seq, _int(d, "agent", *aid), _int(d, "outcome", 0, 2),
                         _cell(d, "cell", shape), _bool(d, "is_goal"), _int(d, "reason", 0, 2),
                         _bool(d, "must_yield"),
-                        _str(d, "status", ("ok", "stale", "wrong_cell", "unknown_agent",
-                                           "off_floor")),
+                        _str(d, "status", STEP_STATUSES),
                         _int(d, "last_seq", 0, MAX_SEQ))
     elif cls is Leave:
         msg = Leave(sender, seq)
@@ -384,6 +398,11 @@ def decode(data: bytes | bytearray, expect: type | tuple[type, ...] | None = Non
                        _bool(d, "finished"), _counters(d, "counters"))
     elif cls is StatusRequest:
         msg = StatusRequest(sender, seq)
+    elif cls is EStop:
+        src = d.get("source")
+        if type(src) is not str or not 1 <= len(src) <= 64:
+            raise Rejected("bad_field", f"'source' is not a short name: {src!r:.40}")
+        msg = EStop(sender, seq, _bool(d, "on"), src)
     else:  # Status: informative only, never applied to a table; checked for shape
         agents_map = d.get("agents")
         counters = d.get("counters")
@@ -396,6 +415,221 @@ def decode(data: bytes | bytearray, expect: type | tuple[type, ...] | None = Non
             recs[k] = rec
         msg = Status(sender, seq, recs, {str(k): v for k, v in counters.items()})
     return msg
+
+
+# -- the world's wire format (SPEC §7, §8) ------------------------------------------------------
+#
+# The world process and central's :mod:`central.physical.zenoh_source` speak msgpack maps with
+# the same ``v`` / ``t`` / ``q`` header as the fleet's messages, but their own size limits (a
+# camera frame is far larger than a fleet message). Frames carry raw RGB bytes and their shape.
+
+#: Largest camera frame accepted (a 1280x960 RGB image with its header fits).
+MAX_FRAME_BYTES = 4 << 20
+#: Largest world control message (step query with wheel commands, poses, info).
+MAX_WORLD_BYTES = 64 << 10
+#: Largest image side accepted.
+MAX_IMAGE_SIDE = 2048
+#: Largest dt one step query may ask for, seconds of simulated time.
+MAX_STEP_S = 5.0
+#: Bound on every wheel speed accepted (rad/s); the world clamps further.
+MAX_WHEEL_RAD_S = 1000.0
+WORLD_OPS = ("step", "render")
+
+
+def _unpack_map(data: bytes | bytearray, max_bytes: int) -> dict[str, Any]:
+    if len(data) > max_bytes:
+        raise Rejected("too_large", f"{len(data)} bytes > {max_bytes}")
+    try:
+        d = msgpack.unpackb(bytes(data), raw=False, strict_map_key=False, use_list=True,
+                            max_str_len=4096, max_bin_len=max_bytes, max_array_len=65536,
+                            max_map_len=4096, max_ext_len=0)
+    except Exception as exc:
+        raise Rejected("malformed", type(exc).__name__) from None
+    if not isinstance(d, dict):
+        raise Rejected("not_a_map", type(d).__name__)
+    if d.get("v") != SCHEMA_VERSION or type(d.get("v")) is not int:
+        raise Rejected("version", f"{d.get('v')!r:.20}")
+    return d
+
+
+def _tag(d: Mapping[str, Any], tag: str) -> None:
+    t = d.get("t")
+    if t != tag:
+        raise Rejected("wrong_type" if isinstance(t, str) else "unknown_type",
+                       f"{t!r:.20} where {tag!r} expected")
+
+
+def _floats(v: Any, name: str, n: int | None, width: int, bound: float) -> list[list[float]]:
+    """A list of ``n`` rows of ``width`` finite numbers within ``+-bound``."""
+    if not isinstance(v, list) or (n is not None and len(v) != n) or len(v) > 65536:
+        raise Rejected("bad_field", f"{name!r} is not a list of {n} rows")
+    out: list[list[float]] = []
+    for row in v:
+        if not isinstance(row, list) or len(row) != width or any(
+                type(x) not in (int, float) for x in row):
+            raise Rejected("bad_field", f"{name!r} rows must be {width} numbers")
+        xs = [float(x) for x in row]
+        if not all(math.isfinite(x) for x in xs):
+            raise Rejected("non_finite", name)
+        if any(abs(x) > bound for x in xs):
+            raise Rejected("out_of_range", f"{name!r} beyond +-{bound}")
+        out.append(xs)
+    return out
+
+
+def _pack(d: dict[str, Any]) -> bytes:
+    d = {"v": SCHEMA_VERSION, **d}
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def encode_frame(seq: int, t_s: float, image: Any) -> bytes:
+    """A camera frame ``image`` (``(H, W, 3)`` uint8 array) taken at sim time ``t_s``."""
+    h, w, c = image.shape
+    return _pack({"t": "frame", "q": int(seq), "time": float(t_s), "shape": [int(h), int(w),
+                  int(c)], "rgb": image.tobytes()})
+
+
+def decode_frame(data: bytes | bytearray,
+                 shape: tuple[int, int] | None = None) -> tuple[int, float, Any]:
+    """``(seq, t_s, image)`` of a received frame; ``shape`` the ``(H, W)`` it must have."""
+    import numpy as np
+
+    d = _unpack_map(data, MAX_FRAME_BYTES)
+    _tag(d, "frame")
+    seq = _int(d, "q", 0, MAX_SEQ)
+    t = _float(d, "time", 1e9)
+    sh = d.get("shape")
+    if (not isinstance(sh, list) or len(sh) != 3 or any(type(x) is not int for x in sh)
+            or sh[2] != 3 or not all(16 <= x <= MAX_IMAGE_SIDE for x in sh[:2])):
+        raise Rejected("bad_field", f"'shape' is not [H, W, 3]: {sh!r:.40}")
+    if shape is not None and tuple(sh[:2]) != tuple(shape):
+        raise Rejected("out_of_range", f"frame {sh[:2]} where {list(shape)} expected")
+    rgb = d.get("rgb")
+    if not isinstance(rgb, bytes) or len(rgb) != sh[0] * sh[1] * 3:
+        raise Rejected("bad_field", "'rgb' does not hold H*W*3 bytes")
+    img = np.frombuffer(rgb, dtype=np.uint8).reshape(sh[0], sh[1], 3).copy()
+    return seq, t, img
+
+
+def encode_wheels(seq: int, wheels: list[tuple[int, float, float]]) -> bytes:
+    """Wheel commands ``(robot, left_rad_s, right_rad_s)`` for the wheels key."""
+    return _pack({"t": "wheels", "q": int(seq),
+                  "w": [[int(k), float(lft), float(r)] for k, lft, r in wheels]})
+
+
+def _wheel_list(d: Mapping[str, Any], n_robots: int) -> list[tuple[int, float, float]]:
+    rows = _floats(d.get("w"), "w", None, 3, MAX_WHEEL_RAD_S)
+    if len(rows) > 4 * max(1, n_robots) + 64:
+        raise Rejected("too_large", "too many wheel commands")
+    out: list[tuple[int, float, float]] = []
+    for k, lft, r in rows:
+        if k != int(k) or not 0 <= int(k) < n_robots:
+            raise Rejected("out_of_range", f"robot {k} not in 0..{n_robots - 1}")
+        out.append((int(k), lft, r))
+    return out
+
+
+def decode_wheels(data: bytes | bytearray, n_robots: int) -> list[tuple[int, float, float]]:
+    d = _unpack_map(data, MAX_WORLD_BYTES)
+    _tag(d, "wheels")
+    _int(d, "q", 0, MAX_SEQ)
+    return _wheel_list(d, n_robots)
+
+
+@dataclass(frozen=True)
+class WorldStep:
+    """central -> world (lock-step query): apply ``wheels``, then step ``dt_s`` or render."""
+
+    seq: int
+    op: str
+    dt_s: float
+    wheels: list[tuple[int, float, float]]
+
+
+def encode_world_step(seq: int, op: str, dt_s: float,
+                      wheels: list[tuple[int, float, float]]) -> bytes:
+    return _pack({"t": "wstep", "q": int(seq), "op": op, "dt": float(dt_s),
+                  "w": [[int(k), float(lft), float(r)] for k, lft, r in wheels]})
+
+
+def decode_world_step(data: bytes | bytearray, n_robots: int) -> WorldStep:
+    d = _unpack_map(data, MAX_WORLD_BYTES)
+    _tag(d, "wstep")
+    seq = _int(d, "q", 0, MAX_SEQ)
+    op = _str(d, "op", WORLD_OPS)
+    dt = _float(d, "dt", MAX_STEP_S)
+    if dt < 0.0:
+        raise Rejected("out_of_range", f"dt={dt} < 0")
+    return WorldStep(seq, op, dt, _wheel_list(d, n_robots))
+
+
+def encode_world_state(seq: int, t_s: float, poses: Any, frame: bytes | None = None) -> bytes:
+    """world -> central: the sim time and ground truth after a step, the frame when rendered.
+
+    Ground truth only feeds the executor's minimum-distance statistic, never its decisions.
+    """
+    return _pack({"t": "wstate", "q": int(seq), "time": float(t_s),
+                  "poses": [[float(x) for x in row] for row in poses],
+                  "frame": frame if frame is not None else b""})
+
+
+def decode_world_state(data: bytes | bytearray, n_robots: int) -> tuple[float, list[list[float]],
+                                                                       bytes]:
+    d = _unpack_map(data, MAX_FRAME_BYTES + MAX_WORLD_BYTES)
+    _tag(d, "wstate")
+    _int(d, "q", 0, MAX_SEQ)
+    t = _float(d, "time", 1e9)
+    poses = _floats(d.get("poses"), "poses", n_robots, 3, 1e4)
+    frame = d.get("frame")
+    if not isinstance(frame, bytes):
+        raise Rejected("bad_field", "'frame' is not bytes")
+    return t, poses, frame
+
+
+def encode_poses(seq: int, t_s: float, poses: Any) -> bytes:
+    """Ground-truth poses ``(N, 3) [x_m, y_m, yaw_rad]`` for the debug key."""
+    return _pack({"t": "poses", "q": int(seq), "time": float(t_s),
+                  "poses": [[float(x) for x in row] for row in poses]})
+
+
+def decode_poses(data: bytes | bytearray, n_robots: int | None = None) -> tuple[float,
+                                                                               list[list[float]]]:
+    d = _unpack_map(data, MAX_WORLD_BYTES)
+    _tag(d, "poses")
+    _int(d, "q", 0, MAX_SEQ)
+    return _float(d, "time", 1e9), _floats(d.get("poses"), "poses", n_robots, 3, 1e4)
+
+
+def encode_world_info(info: dict[str, Any]) -> bytes:
+    return _pack({"t": "winfo", "q": 0, **info})
+
+
+def decode_world_info(data: bytes | bytearray) -> dict[str, Any]:
+    """The world's description: ``n_robots``, ``rows``, ``cols``, ``cell_size_m``, ``camera``
+    (the fields of :class:`simworld.world.CameraInfo`), ``fiducials`` and ``time``."""
+    d = _unpack_map(data, MAX_WORLD_BYTES)
+    _tag(d, "winfo")
+    out: dict[str, Any] = {"n_robots": _int(d, "n_robots", 1, MAX_AGENTS),
+                           "rows": _int(d, "rows", 1, MAX_SIDE),
+                           "cols": _int(d, "cols", 1, MAX_SIDE),
+                           "cell_size_m": _float(d, "cell_size_m", 100.0),
+                           "camera_hz": _float(d, "camera_hz", 1000.0),
+                           "time": _float(d, "time", 1e9)}
+    if out["cell_size_m"] <= 0 or out["camera_hz"] <= 0:
+        raise Rejected("out_of_range", "cell_size_m and camera_hz must be positive")
+    cam = d.get("camera")
+    if not isinstance(cam, dict):
+        raise Rejected("bad_field", "'camera' is not a map")
+    c: dict[str, Any] = {}
+    for k in ("eye_m", "target_m", "up"):
+        c[k] = tuple(_floats([cam.get(k)], k, 1, 3, 1e4)[0])
+    for k in ("fov_y_deg", "near_m", "far_m"):
+        c[k] = _float(cam, k, 1e4)
+    c["width_px"] = _int(cam, "width_px", 16, MAX_IMAGE_SIDE)
+    c["height_px"] = _int(cam, "height_px", 16, MAX_IMAGE_SIDE)
+    out["camera"] = c
+    out["fiducials"] = _floats(d.get("fiducials"), "fiducials", None, 2, 1e4)
+    return out
 
 
 def as_dict(msg: Message) -> dict[str, Any]:
@@ -466,6 +700,40 @@ def key_alive_central(fleet: str) -> str:
     return f"{_root(fleet)}/alive/central"
 
 
+def key_estop(fleet: str) -> str:
+    """The fleet's emergency-stop key (``dynafleet stop``; central's queryable), SPEC §7."""
+    return f"{_root(fleet)}/central/estop"
+
+
+def key_world_info(fleet: str) -> str:
+    """Queryable of the world process: robots, grid, camera, fiducials (SPEC §7)."""
+    return f"{_root(fleet)}/world/info"
+
+
+def key_world_step(fleet: str) -> str:
+    """Queryable of the world process: lock-step ``step dt`` / ``render`` with wheel commands."""
+    return f"{_root(fleet)}/world/step"
+
+
+def key_world_frames(fleet: str) -> str:
+    """Camera frames the world publishes (raw RGB bytes with a shape header)."""
+    return f"{_root(fleet)}/world/frames"
+
+
+def key_world_wheels(fleet: str) -> str:
+    """Wheel commands to the world (``put``), applied on arrival."""
+    return f"{_root(fleet)}/world/wheels"
+
+
+def key_world_poses(fleet: str) -> str:
+    """Ground-truth poses: debug key, for tests and benchmarks only (SPEC §7)."""
+    return f"{_root(fleet)}/world/debug/poses"
+
+
+def key_alive_world(fleet: str) -> str:
+    return f"{_root(fleet)}/alive/world"
+
+
 def all_keys(fleet: str, agent: int) -> list[str]:
     """One concrete key of every kind (hostile-input tests publish and query on all of them)."""
     return [key_step(fleet, agent), key_hello(fleet, agent), key_leave(fleet, agent),
@@ -484,9 +752,15 @@ def agent_of_key(key: str) -> int | None:
 
 __all__ = [
     "CENTRAL_ID", "MAX_AGENTS", "MAX_MESSAGE_BYTES", "REASONS", "SCHEMA_VERSION", "Ack", "Assign",
-    "DiscoveryMsg", "Hello", "Leave", "Message", "Progress", "Rejected", "Rejections", "SeenWindow",
+    "DiscoveryMsg", "EStop", "Hello", "Leave", "Message", "Progress", "Rejected", "Rejections",
+    "SeenWindow",
     "Status", "StatusRequest", "StepReply", "StepRequest", "ValueMsg", "agent_of_key", "all_keys",
     "as_dict", "check_fleet", "decode", "encode", "key_alive_agent", "key_alive_central",
     "key_discovery", "key_fleet_all", "key_hello", "key_leave", "key_progress", "key_status",
-    "key_step", "key_value",
+    "key_step", "key_value", "MAX_FRAME_BYTES", "STEP_STATUSES", "WorldStep", "decode_frame",
+    "decode_poses", "decode_wheels", "decode_world_info", "decode_world_state",
+    "decode_world_step", "encode_frame", "encode_poses", "encode_wheels", "encode_world_info",
+    "encode_world_state", "encode_world_step", "key_alive_world", "key_estop",
+    "key_world_frames", "key_world_info", "key_world_poses", "key_world_step",
+    "key_world_wheels",
 ]

@@ -8,6 +8,10 @@ the occupancy), so it never blocks the others. Results: ``legs.csv`` and ``summa
 format of :mod:`fleet.results`, beside each process's log, result JSON, checkpoint and central's
 journal.
 
+``--executor physical`` also starts the pybullet world process (:mod:`simworld.process`, robots on
+the maze's starts) before central, which is then not given the maze (SPEC §7); agents get a
+longer step timeout, since a real move takes seconds.
+
 :class:`Fleet` is the process supervisor; the multi-process tests and the benchmark use it to
 kill, restart and query single processes.
 """
@@ -15,6 +19,7 @@ kill, restart and query single processes.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -79,11 +84,24 @@ class RunConfig:
     """``HOST:PORT`` of the live web view (loopback unless ``view_remote``)."""
     view_remote: bool = False
     lease_ms: int = DEFAULT_LEASE_MS
+    image: str = "240x180"
+    """Physical executor: the world's camera image ``WxH``."""
+    camera_hz: float = 10.0
+    """Physical executor: camera rate (simulated time)."""
+    link: str = "ideal"
+    """Physical executor: ``ideal`` or ``radio`` (seed1 §3.4)."""
+    cruise: float = 4.0
+    """Physical executor: the controller's cruise wheel speed, rad/s."""
+    step_timeout_s: float | None = None
+    """Agents' step query timeout (default: the agent's; 5 s with the physical executor)."""
 
     def __post_init__(self) -> None:
         m.check_fleet(self.fleet)
-        if self.executor != "grid":
-            raise ValueError(f"executor {self.executor!r} is not available; use grid")
+        if self.executor not in ("grid", "physical"):
+            raise ValueError(f"executor {self.executor!r} is not available; use grid or "
+                             f"physical")
+        if self.link not in ("ideal", "radio"):
+            raise ValueError(f"link must be ideal or radio, got {self.link!r}")
         if not 1 <= self.agents <= m.MAX_AGENTS:
             raise ValueError(f"agents must be in 1..{m.MAX_AGENTS}, got {self.agents}")
         if self.trials < 1:
@@ -119,6 +137,7 @@ class Fleet:
         config.out.mkdir(parents=True, exist_ok=True)
         self.session: Any = None
         self.central: subprocess.Popen[bytes] | None = None
+        self.world: subprocess.Popen[bytes] | None = None
         self.agents: dict[int, subprocess.Popen[bytes]] = {}
         self._logs: list[IO[bytes]] = []
         self.progress: dict[int, m.Progress] = {}
@@ -189,9 +208,21 @@ class Fleet:
                                 stderr=subprocess.STDOUT, env=_env(), cwd=str(REPO_ROOT),
                                 start_new_session=True)
 
+    def world_args(self) -> list[str]:
+        """The world process of the physical executor (lock-step, robots on the maze starts)."""
+        c = self.config
+        args = ["world", "--maze", str(c.maze), "--agents", str(c.agents), "--fleet", c.fleet,
+                "--router", self.endpoint, "--image", c.image, "--camera-hz", str(c.camera_hz),
+                "--seed", str(c.seed)]
+        if c.zenoh_config is not None:
+            args += ["--zenoh-config", str(c.zenoh_config)]
+        return args
+
     def central_args(self) -> list[str]:
         c = self.config
-        args = ["central", "--executor", c.executor, "--maze", str(c.maze), "--fleet", c.fleet,
+        where = (["--maze", str(c.maze)] if c.executor == "grid" else
+                 ["--link", c.link, "--camera-hz", str(c.camera_hz), "--cruise", str(c.cruise)])
+        args = ["central", "--executor", c.executor, *where, "--fleet", c.fleet,
                 "--router", self.endpoint, "--preset", c.preset, "--agents", str(c.agents),
                 "--journal", str(self.path("central.journal")), "--grace", str(c.grace_s),
                 "--status-file", str(self.path("central.json"))]
@@ -211,6 +242,9 @@ class Fleet:
                 "--max-decisions", str(c.max_decisions_per_leg)]
         if c.planning is not None:
             args += ["--planning", str(c.planning)]
+        timeout = c.step_timeout_s or (5.0 if c.executor == "physical" else None)
+        if timeout is not None:
+            args += ["--step-timeout", str(timeout)]
         if c.merge is not None:
             args += ["--merge", c.merge]
         if c.share_free:
@@ -221,6 +255,9 @@ class Fleet:
             args += ["--resume"]
         return args
 
+    def start_world(self) -> None:
+        self.world = self._spawn(self.world_args(), "world.log")
+
     def start_central(self) -> None:
         self.central = self._spawn(self.central_args(), "central.log")
 
@@ -229,6 +266,8 @@ class Fleet:
 
     def start(self) -> None:
         self.open()
+        if self.config.executor == "physical":
+            self.start_world()
         self.start_central()
         for k in range(self.config.agents):
             self.start_agent(k)
@@ -247,10 +286,12 @@ class Fleet:
         """Wait until the given agents exited (or the timeout); their exit codes."""
         ids = list(self.agents) if agents is None else agents
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        last_print = time.monotonic()
+        last_print = -math.inf  # a first progress record at once, then one a second
         while True:
             codes = {k: self.agents[k].poll() for k in ids}
             if all(c is not None for c in codes.values()):
+                if self.config.progress and self.config.json_progress:
+                    print(json.dumps(self.progress_record()), flush=True)  # the final state
                 return codes
             if deadline is not None and time.monotonic() > deadline:
                 return codes
@@ -312,6 +353,9 @@ class Fleet:
         if self.central is not None and self.central.poll() is None:
             self.central.send_signal(signal.SIGTERM)
             self._reap([self.central], timeout_s)
+        if self.world is not None and self.world.poll() is None:
+            self.world.send_signal(signal.SIGTERM)
+            self._reap([self.world], timeout_s)
 
     @staticmethod
     def _reap(procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
@@ -448,7 +492,14 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--maze", required=True)
     p.add_argument("--agents", type=positive_int, required=True)
     p.add_argument("--trials", type=positive_int, required=True, help="legs per agent")
-    p.add_argument("--executor", default="grid", choices=["grid"])
+    p.add_argument("--executor", default="grid", choices=["grid", "physical"])
+    p.add_argument("--image", default="240x180", help="physical: camera image WxH")
+    p.add_argument("--camera-hz", type=positive_float, default=10.0,
+                   help="physical: camera rate")
+    p.add_argument("--link", default="ideal", choices=["ideal", "radio"],
+                   help="physical: radio link model")
+    p.add_argument("--cruise", type=positive_float, default=4.0,
+                   help="physical: cruise wheel speed, rad/s")
     p.add_argument("--loss", type=probability, default=0.0,
                    help="drop probability of the cooperation channels")
     p.add_argument("--delay", type=float, default=0.0, help="cooperation delay, seconds")
@@ -488,7 +539,8 @@ def cli_main(argv: list[str]) -> int:
             zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, router=a.router,
             external_router=a.external_router, fleet=a.fleet,
             checkpoint_every=a.checkpoint_every, timeout_s=a.timeout, progress=not a.quiet,
-            json_progress=a.json, view=a.view, view_remote=a.view_remote)
+            json_progress=a.json, view=a.view, view_remote=a.view_remote, image=a.image,
+            camera_hz=a.camera_hz, link=a.link, cruise=a.cruise)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     return main(config)

@@ -1,0 +1,140 @@
+"""The remote world as a camera + wheel source for :class:`PhysicalExecutor` (SPEC §7, §8).
+
+:class:`ZenohWorld` offers the subset of :class:`simworld.world.World` that central's physical
+layer uses (``n_robots``, ``grid_shape``, ``frame``, ``camera``, ``fiducials_ground``,
+``render``, ``step``, ``set_wheel_speeds``, ``sim_time_s`` and ``ground_truth``), backed by the
+world process of :mod:`simworld.process` over zenoh.
+
+Simulated time is **lock-step**: central owns the clock. ``set_wheel_speeds`` queues a command;
+``step(dt)`` and ``render()`` are queries on ``world/step`` that carry the queued commands, so
+the world applies them at exactly the simulated time the in-process executor would, then steps
+or renders and replies with the new sim time, the ground truth (only for the executor's
+minimum-distance statistic) and, for a render, the frame. A retried query carries the same
+``seq`` and the world replays its answer instead of stepping twice. This keeps the remote run
+deterministic and independent of the wall-clock speed of rendering and tracking, which a
+free-running world publishing on a ``RingChannel`` would not be (a slow tracker would skip
+frames and the controllers would see stale poses).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from fleet import messages as m
+from simworld.geometry import GridFrame
+from simworld.world import CameraInfo
+
+
+class WorldUnavailable(RuntimeError):
+    """The world process did not answer in time."""
+
+
+class ZenohWorld:
+    """A :class:`~simworld.world.World` look-alike whose physics runs in the world process."""
+
+    def __init__(self, session: Any, fleet: str, wait_s: float = 60.0,
+                 query_timeout_s: float = 10.0, retries: int = 3) -> None:
+        self.session = session
+        self.fleet = m.check_fleet(fleet)
+        self.query_timeout_s = float(query_timeout_s)
+        self.retries = int(retries)
+        self.rejections = m.Rejections()
+        info = self._wait_info(wait_s)
+        self.n_robots: int = info["n_robots"]
+        self.grid_shape: tuple[int, int] = (info["rows"], info["cols"])
+        self.frame = GridFrame(info["rows"], info["cols"], info["cell_size_m"])
+        self.camera = CameraInfo(**info["camera"])
+        self.camera_hz: float = info["camera_hz"]
+        self._fiducials = np.asarray(info["fiducials"], dtype=float).reshape(-1, 2)
+        self._t: float = info["time"]
+        self._truth = np.zeros((self.n_robots, 3))
+        self._pending: dict[int, tuple[float, float]] = {}
+        self._seq = 0
+        self.queries = 0
+
+    def _wait_info(self, wait_s: float) -> dict[str, Any]:
+        deadline = time.monotonic() + wait_s
+        while True:
+            for reply in self.session.get(m.key_world_info(self.fleet), timeout=2.0):
+                if reply.ok is None:
+                    continue
+                try:
+                    return m.decode_world_info(bytes(reply.ok.payload.to_bytes()))
+                except m.Rejected as exc:
+                    self.rejections.count(exc.reason)
+            if time.monotonic() > deadline:
+                raise WorldUnavailable(f"no world answered on {m.key_world_info(self.fleet)} "
+                                       f"within {wait_s:.0f} s")
+            time.sleep(0.1)
+
+    # ---------------------------------------------------------------- the World API subset
+
+    @property
+    def sim_time_s(self) -> float:
+        return self._t
+
+    def fiducials_ground(self) -> np.ndarray:
+        return self._fiducials.copy()
+
+    def ground_truth(self) -> np.ndarray:
+        """Ground truth as of the last reply (statistics only, never a decision)."""
+        return self._truth.copy()
+
+    def set_wheel_speeds(self, robot: int, left_rad_s: float, right_rad_s: float) -> None:
+        """Queue a wheel command; it reaches the world with the next step or render."""
+        if not 0 <= robot < self.n_robots:
+            raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        for name, v in (("left_rad_s", left_rad_s), ("right_rad_s", right_rad_s)):
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+        self._pending.pop(robot, None)  # keep the order of the latest commands
+        self._pending[robot] = (float(left_rad_s), float(right_rad_s))
+
+    def step(self, dt_s: float) -> None:
+        """Advance the remote physics by ``dt_s`` (the world rounds to whole physics steps)."""
+        if not (math.isfinite(dt_s) and dt_s >= 0.0):
+            raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
+        remaining = float(dt_s)
+        while True:  # a step query is bounded; long steps go in pieces
+            piece = min(remaining, m.MAX_STEP_S)
+            self._query("step", piece)
+            remaining -= piece
+            if remaining <= 1e-12:
+                return
+
+    def render(self) -> np.ndarray:
+        """The camera image ``(H, W, 3)`` uint8 at the current sim time."""
+        frame = self._query("render", 0.0)
+        _, _, img = m.decode_frame(frame, (self.camera.height_px, self.camera.width_px))
+        return np.asarray(img)
+
+    # ---------------------------------------------------------------- transport
+
+    def _query(self, op: str, dt_s: float) -> bytes:
+        self._seq += 1
+        wheels = [(k, lr[0], lr[1]) for k, lr in self._pending.items()]
+        payload = m.encode_world_step(self._seq, op, dt_s, wheels)
+        for _ in range(max(1, self.retries)):
+            self.queries += 1
+            for reply in self.session.get(m.key_world_step(self.fleet), payload=payload,
+                                          timeout=self.query_timeout_s):
+                if reply.ok is None:
+                    continue
+                try:
+                    t, poses, frame = m.decode_world_state(bytes(reply.ok.payload.to_bytes()),
+                                                           self.n_robots)
+                except m.Rejected as exc:
+                    self.rejections.count(exc.reason)
+                    continue
+                self._pending.clear()
+                self._t = t
+                self._truth = np.asarray(poses, dtype=float)
+                if op == "render" and not frame:
+                    raise WorldUnavailable("the world answered a render without a frame")
+                return frame
+        raise WorldUnavailable(f"the world did not answer {op!r} (seq {self._seq}) within "
+                               f"{self.retries} x {self.query_timeout_s:.0f} s")

@@ -1,0 +1,300 @@
+"""``dynafleet world``: the pybullet world in its own process, behind zenoh keys (SPEC §7, §8).
+
+The process owns one :class:`simworld.world.World` built from the maze (robots on the maze's
+starts; central is never given the maze) and serves it on the fleet's ``world`` keys
+(:mod:`fleet.messages`):
+
+- ``world/info`` (queryable): robots, grid, cell size, camera pose and lens, fiducials, sim time;
+- ``world/step`` (queryable, **lock-step**): apply the wheel commands in the query, then either
+  advance ``dt`` seconds of simulated time (``op: step``) or render (``op: render``); the reply
+  carries the sim time, the ground-truth poses and, after a render, the camera frame. Central's
+  :mod:`central.physical.zenoh_source` drives the world this way, so simulated time advances
+  exactly as in the in-process executor and never runs away from a slow tracker;
+- ``world/wheels`` (subscriber): wheel commands applied on arrival (any other driver);
+- ``world/frames`` (published): every rendered frame, raw RGB bytes with a shape header, for
+  viewers; in ``--free-run`` mode the world renders one at the camera rate of simulated time
+  itself, at ``--speed`` times real time;
+- ``world/debug/poses`` (published): ground-truth poses after every step or frame, for tests and
+  benchmarks only.
+
+The world's own watchdog (:attr:`World.watchdog_s`, in simulated time) stops a robot whose
+commands stop arriving. Every received message is validated; a bad one is counted and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from fleet import messages as m
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything one world process needs."""
+
+    maze: Path
+    agents: int
+    fleet: str = "dynafleet"
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    zenoh_config: Path | None = None
+    image: tuple[int, int] = (240, 180)
+    camera_hz: float = 10.0
+    speed: float = 1.0
+    """Free-run only: simulated seconds per wall second (0: as fast as possible)."""
+    free_run: bool = False
+    cell_size_m: float = 0.25
+    seed: int = 0
+    lease_ms: int = 2000
+
+    def __post_init__(self) -> None:
+        m.check_fleet(self.fleet)
+        if not 1 <= self.agents <= 16:
+            raise ValueError(f"agents must be in 1..16, got {self.agents}")
+        if not (math.isfinite(self.camera_hz) and 0.1 <= self.camera_hz <= 240.0):
+            raise ValueError(f"camera rate must be in [0.1, 240] Hz, got {self.camera_hz}")
+        if not (math.isfinite(self.speed) and 0.0 <= self.speed <= 1000.0):
+            raise ValueError(f"speed must be in [0, 1000], got {self.speed}")
+        w, h = self.image
+        if not (16 <= w <= m.MAX_IMAGE_SIDE and 16 <= h <= m.MAX_IMAGE_SIDE):
+            raise ValueError(f"image must be between 16x16 and {m.MAX_IMAGE_SIDE} a side")
+
+
+class WorldNode:
+    """The zenoh side of the world process; every world call is made under one lock."""
+
+    def __init__(self, config: WorldConfig, session: Any, world: Any) -> None:
+        self.config = config
+        self.session = session
+        self.world = world
+        self.n = int(world.n_robots)
+        self.lock = threading.Lock()
+        self.rejections = m.Rejections()
+        self.frames = 0
+        self.steps = 0
+        self.replayed = 0
+        self._seq = 0
+        self._last: tuple[int, bytes] | None = None
+        f = config.fleet
+        self._frames_pub = session.declare_publisher(m.key_world_frames(f))
+        self._poses_pub = session.declare_publisher(m.key_world_poses(f))
+        import zenoh
+
+        # Step queries go to a channel served by the main thread (rendering and publishing are
+        # not done inside zenoh callbacks, ZENOH_NOTES trap 5).
+        self._steps = session.declare_queryable(m.key_world_step(f),
+                                                zenoh.handlers.FifoChannel(64))
+        self._decls = [
+            session.declare_queryable(m.key_world_info(f), self._on_info),
+            self._steps,
+            session.declare_subscriber(m.key_world_wheels(f), self._on_wheels),
+        ]
+        self._token = session.liveliness().declare_token(m.key_alive_world(f))
+        self.info = self._make_info()
+
+    def _make_info(self) -> bytes:
+        w = self.world
+        cam = asdict(w.camera)
+        for k in ("eye_m", "target_m", "up"):
+            cam[k] = list(cam[k])
+        rows, cols = w.grid_shape
+        return m.encode_world_info({
+            "n_robots": self.n, "rows": rows, "cols": cols,
+            "cell_size_m": float(w.frame.cell_size_m), "camera_hz": self.config.camera_hz,
+            "time": float(w.sim_time_s), "camera": cam,
+            "fiducials": [[float(x), float(y)] for x, y in w.fiducials_ground()]})
+
+    # -- callbacks: short work under the lock, reply, always drop the query ---------------------
+    def _on_info(self, query: Any) -> None:
+        try:
+            query.reply(query.key_expr, self.info)
+        finally:
+            query.drop()
+
+    def _apply(self, wheels: list[tuple[int, float, float]]) -> None:
+        for k, left, right in wheels:
+            self.world.set_wheel_speeds(k, left, right)
+
+    def serve_steps(self, budget_s: float) -> int:
+        """Answer the step queries that arrive within ``budget_s`` seconds; how many."""
+        served = 0
+        deadline = time.monotonic() + budget_s
+        while True:
+            q = self._steps.try_recv()
+            if q is None:
+                if time.monotonic() >= deadline:
+                    return served
+                time.sleep(0.0003)
+                continue
+            self._on_step(q)
+            served += 1
+
+    def _on_step(self, query: Any) -> None:
+        try:
+            p = query.payload
+            if p is None:
+                raise m.Rejected("malformed", "query without payload")
+            req = m.decode_world_step(bytes(p.to_bytes()), self.n)
+            if self._last is not None and self._last[0] == req.seq:
+                query.reply(query.key_expr, self._last[1])  # a retry: never step twice
+                self.replayed += 1
+                return
+            frame: bytes | None = None
+            with self.lock:
+                self._apply(req.wheels)
+                if req.op == "step":
+                    self.world.step(req.dt_s)
+                    self.steps += 1
+                else:
+                    frame = self._render_locked()
+                t = self.world.sim_time_s
+                poses = self.world.ground_truth()
+                self._seq += 1
+                seq = self._seq
+            out = m.encode_world_state(req.seq, t, poses, frame)
+            self._last = (req.seq, out)
+            query.reply(query.key_expr, out)
+            self._poses_pub.put(m.encode_poses(seq, t, poses))
+            if frame is not None:
+                self._frames_pub.put(frame)
+        except m.Rejected as exc:
+            self.rejections.count(exc.reason)
+        except Exception as exc:  # never let a query take the world down
+            self.rejections.count("internal")
+            print(f"world: error answering a step: {exc!r}", file=sys.stderr)
+        finally:
+            query.drop()
+
+    def _render_locked(self) -> bytes:
+        img = self.world.render()
+        self.frames += 1
+        return m.encode_frame(self.frames, self.world.sim_time_s, img)
+
+    def _on_wheels(self, sample: Any) -> None:
+        try:
+            wheels = m.decode_wheels(bytes(sample.payload.to_bytes()), self.n)
+            with self.lock:
+                self._apply(wheels)
+        except m.Rejected as exc:
+            self.rejections.count(exc.reason)
+        except Exception:
+            self.rejections.count("internal")
+
+    # -- free run -------------------------------------------------------------------------------
+    def free_run_frame(self) -> None:
+        """One camera period of simulated time, then a frame and the poses (``--free-run``)."""
+        with self.lock:
+            self.world.step(1.0 / self.config.camera_hz)
+            frame = self._render_locked()
+            t = self.world.sim_time_s
+            poses = self.world.ground_truth()
+            self._seq += 1
+            seq = self._seq
+        self._frames_pub.put(frame)
+        self._poses_pub.put(m.encode_poses(seq, t, poses))
+
+    def close(self) -> None:
+        for d in [*self._decls, self._frames_pub, self._poses_pub, self._token]:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
+
+
+def main(config: WorldConfig, stop: threading.Event | None = None,
+         install_signals: bool = True) -> int:
+    """Run the world until SIGTERM/SIGINT (or ``stop``). Returns the exit code."""
+    import zenoh
+
+    from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
+    from fleet.maze import MazeError, load_maze
+    from fleet.transport import client_config
+    from simworld.world import World
+
+    maze = load_maze(config.maze)
+    if config.agents > len(maze.starts):
+        raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
+    stop = stop or threading.Event()
+    if install_signals:
+        def on_signal(signum: int, frame: FrameType | None) -> None:
+            stop.set()
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    world = World(maze, config.agents, cell_size_m=config.cell_size_m, image_size=config.image,
+                  seed=config.seed, start_cells=list(maze.starts[:config.agents]))
+    conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
+    try:
+        with zenoh.open(conf) as session:
+            node = WorldNode(config, session, world)
+            mode = "free-run" if config.free_run else "lock-step"
+            print(f"world: fleet {config.fleet!r}, maze {maze.name} {maze.rows}x{maze.cols}, "
+                  f"{config.agents} robots, {config.image[0]}x{config.image[1]} at "
+                  f"{config.camera_hz:g} Hz, {mode}", flush=True)
+            period = 1.0 / config.camera_hz
+            next_wall = time.monotonic()
+            while not stop.is_set():
+                if not config.free_run:
+                    node.serve_steps(0.05)
+                    continue
+                node.free_run_frame()
+                if config.speed > 0.0:
+                    next_wall += period / config.speed
+                    stop.wait(max(0.0, next_wall - time.monotonic()))
+            print(f"world: {node.steps} steps, {node.frames} frames, rejected "
+                  f"{node.rejections.snapshot()}", flush=True)
+            node.close()
+            if install_signals:
+                exit_watchdog(0, CLOSE_TIMEOUT_S)
+    finally:
+        world.close()
+    return 0
+
+
+def parse_image(text: str) -> tuple[int, int]:
+    """``WxH`` -> ``(W, H)``; ValueError naming the value."""
+    w, sep, h = text.lower().partition("x")
+    if not sep or not w.isdigit() or not h.isdigit():
+        raise ValueError(f"image size must look like 240x180, got {text!r}")
+    return int(w), int(h)
+
+
+def cli_main(argv: list[str]) -> int:
+    from fleet.cli import UsageError
+    from fleet.cliutil import Parser, non_negative_int, positive_int
+    from fleet.maze import MazeError
+    from fleet.transport import check_endpoint
+
+    p = Parser(prog="dynafleet world", description="The pybullet world process (SPEC §7).")
+    p.add_argument("--maze", required=True, help="maze file (robots start on its starts)")
+    p.add_argument("--agents", type=positive_int, required=True, help="number of robots")
+    p.add_argument("--fleet", default="dynafleet")
+    p.add_argument("--router", action="append", default=None,
+                   help="router endpoint (repeatable), default tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-config", default=None)
+    p.add_argument("--image", default="240x180", help="camera image WxH")
+    p.add_argument("--camera-hz", type=float, default=10.0)
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="free-run: simulated seconds per wall second (0: flat out)")
+    p.add_argument("--free-run", action="store_true",
+                   help="advance time by itself instead of on central's step queries")
+    p.add_argument("--cell-size", type=float, default=0.25)
+    p.add_argument("--seed", type=non_negative_int, default=0)
+    a = p.parse_args(argv)
+    if not Path(a.maze).exists():
+        raise MazeError(f"{a.maze}: no such maze file")
+    try:
+        connect = tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"]))
+        config = WorldConfig(maze=Path(a.maze), agents=a.agents, fleet=a.fleet, connect=connect,
+                             zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None,
+                             image=parse_image(a.image), camera_hz=a.camera_hz, speed=a.speed,
+                             free_run=a.free_run, cell_size_m=a.cell_size, seed=a.seed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return main(config)

@@ -171,14 +171,16 @@ class ClosedLoop:
         self.poses = poses
         hold = self.halted | (self.lost if self.halt_lost else False)
         wheels = np.zeros((self.n, 2))
+        travel_left = np.zeros(self.n)
         for k, ctl in enumerate(self.controllers):
             if self.halt_all or hold[k]:
                 continue  # zero wheels; the controller is not stepped on a stale pose
             cmd = ctl.update(poses[k], t)
             wheels[k] = (cmd.left_rad_s, cmd.right_rad_s)
+            travel_left[k] = cmd.distance_m
         if self.guard is not None:
             active = ~self.lost if self.halt_lost else None
-            wheels, stopped = self.guard.apply(poses, wheels, active)
+            wheels, stopped = self.guard.apply(poses, wheels, active, travel_left)
             self.stats.guard_stops += int(stopped.sum())
         for k in range(self.n):
             if self.controllers[k].target is not None or (self._commanded[k] and hold[k]):

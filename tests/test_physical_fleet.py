@@ -73,15 +73,12 @@ def test_one_agent_two_legs_is_the_grid_learner(tmp_path: Path) -> None:
     print(f"\nphysical fleet, 1 agent: {results[0]['seq']} steps in {wall:.1f} s")
 
 
-@pytest.mark.skip(reason="intermittent livelock in the physical layer, not the transport: the "
-                  "separation guard's 1.5 s CPA look-ahead (0.3 m at cruise 8 rad/s) stops a "
-                  "robot short of a cell next to a standing robot; the move times out again "
-                  "and again (central.physical.separation)")
-def test_two_agents_finish_two_legs(tmp_path: Path) -> None:
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_two_agents_finish_two_legs(tmp_path: Path, seed: int) -> None:
     maze = tmp_path / "two.maze"
     maze.write_text(TWO)
     t0 = time.monotonic()
-    rc = runner.main(_config(tmp_path, maze, 2, seed=2))
+    rc = runner.main(_config(tmp_path, maze, 2, seed=seed))
     wall = time.monotonic() - t0
     assert rc == 0
     central, results = _results(tmp_path, 2)

@@ -69,3 +69,17 @@ def test_crossing_with_guard_keeps_a_diameter_through_camera_and_radio() -> None
     done, dmin, stops = _crossing(0.04, ground_truth=False)
     assert dmin >= ROBOT_DIAMETER_M
     assert stops > 0 and done  # one robot waited, then both arrived
+
+
+def test_look_ahead_ends_at_the_target() -> None:
+    # Robot 1 drives at 0.2 m/s toward robot 0 standing 0.30 m ahead; its target is 0.10 m
+    # ahead, so it stops 0.20 m away (more than the 0.14 m limit): no reason to stop it short.
+    guard = SeparationGuard(min_separation_m=0.14, wheel_radius_m=0.025, horizon_s=1.5)
+    poses = np.array([[0.30, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    wheels = np.array([[0.0, 0.0], [8.0, 8.0]])  # 8 rad/s * 0.025 m = 0.2 m/s
+    _, stopped = guard.apply(poses, wheels)
+    assert stopped[1]  # 1.5 s of look-ahead runs into robot 0
+    _, stopped = guard.apply(poses, wheels, travel_left_m=np.array([0.0, 0.10]))
+    assert not stopped[1]
+    _, stopped = guard.apply(poses, wheels, travel_left_m=np.array([0.0, 0.25]))
+    assert stopped[1]  # a target beyond the limit still stops it

@@ -46,21 +46,25 @@ class SeparationGuard:
         v = self.wheel_radius_m * 0.5 * (wheels_rad_s[:, 0] + wheels_rad_s[:, 1])
         return np.c_[v * np.cos(poses[:, 2]), v * np.sin(poses[:, 2])]
 
-    def _conflict(self, dp: np.ndarray, dv: np.ndarray) -> bool:
+    def _conflict(self, dp: np.ndarray, dv: np.ndarray, horizon_s: float) -> bool:
         """Does relative motion ``dp + dv t`` come below the limit while closing, t in [0, H]?"""
         closing = float(dp @ dv)
         if closing >= 0.0:  # not approaching
             return False
         vv = float(dv @ dv)
-        t = min(self.horizon_s, -closing / vv) if vv > 0.0 else 0.0
+        t = min(horizon_s, -closing / vv) if vv > 0.0 else 0.0
         return float(np.linalg.norm(dp + dv * t)) < self.min_separation_m
 
     def apply(self, poses: np.ndarray, wheels_rad_s: np.ndarray,
-              active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              active: np.ndarray | None = None,
+              travel_left_m: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Guarded wheel commands ``(N, 2)`` and a bool mask ``(N,)`` of robots stopped.
 
         ``poses`` is ``(N, 3) [x_m, y_m, yaw_rad]``; ``active`` masks robots to consider at all
         (e.g. lost robots can be left out; they are still obstacles at their last pose).
+        ``travel_left_m`` (``(N,)``, optional) is how far each robot still drives before it
+        stops at its target: its look-ahead ends there, so a robot bound for a cell next to a
+        standing robot is not stopped short of it for a collision that cannot happen.
         """
         poses = np.asarray(poses, dtype=float)
         wheels = np.array(wheels_rad_s, dtype=float)
@@ -72,15 +76,19 @@ class SeparationGuard:
         vel = self.velocities(poses, wheels)
         decided = np.zeros((n, 2))
         stopped = np.zeros(n, dtype=bool)
+        speed = np.linalg.norm(vel, axis=1)
         for i in range(n):
             if not act[i] or not np.any(vel[i]):
                 decided[i] = vel[i]
                 continue
+            horizon = self.horizon_s
+            if travel_left_m is not None and speed[i] > 0.0:
+                horizon = min(horizon, max(0.0, float(travel_left_m[i])) / float(speed[i]))
             for j in range(n):
                 if j == i:
                     continue
                 vj = decided[j] if j < i else np.zeros(2)
-                if self._conflict(poses[j, :2] - poses[i, :2], vj - vel[i]):
+                if self._conflict(poses[j, :2] - poses[i, :2], vj - vel[i], horizon):
                     stopped[i] = True
                     break
             if stopped[i]:

@@ -89,6 +89,8 @@ class CentralConfig:
     """Physical executor: the controller's cruise wheel speed."""
     world_wait_s: float = 60.0
     """Physical executor: how long to wait for the world process at start."""
+    record: Path | None = None
+    """Physical executor: write annotated camera frames and ``run.gif`` into this directory."""
 
     def __post_init__(self) -> None:
         m.check_fleet(self.fleet)
@@ -719,6 +721,11 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                                             stop_radius_m=0.02))
             service = PhysicalStepService(ex, config.agents, config.journal)
             node = PhysicalCentralNode(config, session, service)
+            recorder = None
+            if config.record is not None:
+                from central.physical.recorder import FrameRecorder
+
+                recorder = FrameRecorder(config.record)
             print(f"central: fleet {config.fleet!r}, physical executor, grid "
                   f"{service.grid_shape[0]}x{service.grid_shape[1]}, {config.agents} agents, "
                   f"starts {[r.start for r in service.records.values()]}, goal {ex.goal}, "
@@ -730,6 +737,8 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                 busy = service.busy() or ex.estopped
                 try:
                     answer(service.pump(fp if busy else 0.0))
+                    if recorder is not None and busy:
+                        recorder.maybe_record(ex)
                 except WorldUnavailable as exc:
                     print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
                     rc = 1
@@ -751,6 +760,13 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                                          "lost_reports": st.lost_reports,
                                          "guard_stops": st.guard_stops, "frames": st.frames})
             service.release_held()
+            if recorder is not None:
+                try:
+                    for path in recorder.write(ex):
+                        print(f"central: wrote {path}", flush=True)
+                except (OSError, ValueError) as exc:  # a figure is never worth the results
+                    print(f"central: could not write the camera frames: {exc}",
+                          file=sys.stderr, flush=True)
             node.close()
             if config.status_file is not None:
                 st_all = service.status(node.rejections.snapshot(), set(node.alive))
@@ -807,6 +823,8 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--grace", type=float, default=1.0, help="seconds before freeing a dead "
                    "agent's cell")
     p.add_argument("--status-file", default=None)
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help="physical: write annotated camera frames and run.gif into DIR")
     a = p.parse_args(argv)
     try:
         connect = tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"]))
@@ -816,7 +834,7 @@ def cli_main(argv: list[str]) -> int:
             agents=a.agents or None, journal=Path(a.journal) if a.journal else None,
             grace_s=a.grace, status_file=Path(a.status_file) if a.status_file else None,
             executor=a.executor, link=a.link, camera_hz=a.camera_hz,
-            cruise_wheel_rad_s=a.cruise)
+            cruise_wheel_rad_s=a.cruise, record=Path(a.record) if a.record else None)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if a.maze is not None and not Path(a.maze).exists():

@@ -24,7 +24,8 @@ def table(path: Path) -> str:
     n_trials = max(len(c["trials"]) for c in confs)
     head = ("| configuration | " + " | ".join(f"trial {i + 1}" for i in range(n_trials))
             + " | unfinished runs | deadlocks / run | worst leg: deadlocks | longest leg |")
-    lines = [f"`{path.name}`: {s['maze']}, {s['runs']} runs, {s['legs']} legs per agent, "
+    legs = s["legs"] if isinstance(s["legs"], int) else s.get("legs_per_run")
+    lines = [f"`{path.name}`: {s['maze']}, {s['runs']} runs, {legs} legs per agent, "
              f"seed {s['seed']}, budget {s['max_decisions_per_leg']} decisions per leg", "",
              head, "|" + "---|" * (n_trials + 5)]
     for c in confs:

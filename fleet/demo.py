@@ -20,8 +20,28 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
     p.add_argument("--runs", type=cliutil.positive_int, default=50)
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--physical", action="store_true",
+                   help="the distributed physical fleet instead: embedded router, pybullet "
+                        "world, central with camera tracking and control, 2 agent processes")
     a = p.parse_args(argv)
     maze = ROOT / "mazes" / "two_robot.maze"
+    if a.physical:
+        from fleet import runner
+
+        out = Path(a.out)
+        args = ["--maze", str(maze), "--agents", "2", "--trials", "10", "--executor",
+                "physical", "--cruise", "10", "--seed", "1", "--out", str(out),
+                "--fleet", "demo"]
+        if a.quiet:
+            args.append("--quiet")
+        rc = runner.cli_main(args)
+        if (out / "summary.json").exists():
+            from fleet import plots
+
+            written = plots.make_figures(out, out / "figures")
+            print("figures: " + ", ".join(str(p) for p in written))
+        print(f"camera frames and animation: {out / 'camera'}")
+        return rc
     args = ["--maze", str(maze), "--agents", "1,2", "--trials", "10", "--runs", str(a.runs),
             "--out", a.out, "--seed", "1"]
     if a.quiet:

@@ -221,7 +221,8 @@ class Fleet:
     def central_args(self) -> list[str]:
         c = self.config
         where = (["--maze", str(c.maze)] if c.executor == "grid" else
-                 ["--link", c.link, "--camera-hz", str(c.camera_hz), "--cruise", str(c.cruise)])
+                 ["--link", c.link, "--camera-hz", str(c.camera_hz), "--cruise", str(c.cruise),
+                  "--record", str(self.path("camera"))])
         args = ["central", "--executor", c.executor, *where, "--fleet", c.fleet,
                 "--router", self.endpoint, "--preset", c.preset, "--agents", str(c.agents),
                 "--journal", str(self.path("central.journal")), "--grace", str(c.grace_s),
@@ -410,7 +411,12 @@ class Fleet:
                 totals[name] = totals.get(name, 0) + int(v)
         results.write_legs_csv(self.path("legs.csv"), rows)
         lc = learner_config(c.preset, c.planning, c.merge, c.share_free)
-        summary = results.summarize_config(rows, c.trials, lc.symmetric, 1, c.agents)
+        stats = results.summarize_config(rows, c.trials, lc.symmetric, 1, c.agents)
+        summary = dict(stats)
+        # The experiment's format too, so `dynafleet plot` and docs/tables.py read a fleet run.
+        summary["configurations"] = [{"label": label, "params": {"agents": c.agents,
+                                                                 "loss": c.loss,
+                                                                 **lc.to_dict()}, **stats}]
         steps = sum(int(r["steps"]) for r in rows)
         central: dict[str, Any] = {}
         try:
@@ -418,7 +424,8 @@ class Fleet:
         except (FileNotFoundError, ValueError):
             pass
         summary.update({
-            "config": label, "maze": str(c.maze), "executor": c.executor, "seed": c.seed,
+            "format": 1, "config": label, "maze": str(c.maze), "executor": c.executor,
+            "seed": c.seed, "runs": 1, "max_decisions_per_leg": c.max_decisions_per_leg,
             "loss": c.loss, "step_loss": c.step_loss, "preset": c.preset,
             "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
             "real_steps_per_s": steps / wall_s if wall_s > 0 else None,

@@ -82,6 +82,7 @@ class ClosedLoop:
                       SeparationGuard(ROBOT_DIAMETER_M + guard_margin_m, WHEEL_RADIUS_M))
         self.stats = LoopStats(deliveries=np.zeros(self.n, dtype=np.int64))
         self.last: TrackResult | None = None
+        self.last_image: np.ndarray | None = None
         self.poses = np.zeros((self.n, 3))
         self.halt_lost = halt_lost
         #: Robots held at zero wheel speed (their controllers are not stepped).
@@ -161,7 +162,8 @@ class ClosedLoop:
         if self.use_ground_truth:
             poses = truth
         else:
-            res = self.tracker.update(self.world.render())
+            self.last_image = self.world.render()
+            res = self.tracker.update(self.last_image)
             self.last = res
             poses = res.poses
             self.lost = res.lost.copy()

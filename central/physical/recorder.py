@@ -1,0 +1,152 @@
+"""Annotated camera frames and a short animation of a physical run (seed1 Figure 3).
+
+Every ``every_frames`` camera frames the recorder draws, on central's own camera image, the maze
+grid projected through the ground homography, the cells that cell vision found (obstacles red,
+goal green) and every tracked robot (circle, heading line, id), and keeps the picture. At the end
+it writes a few of them as PNG files, ``camera_overlay.png`` in the style of the papers'
+figures, and ``run.gif``, an animation of the whole run. Drawing uses OpenCV; the GIF uses
+Pillow (which matplotlib brings).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+_COLORS_BGR = [(40, 40, 230), (230, 120, 30), (40, 180, 40), (200, 40, 200), (30, 200, 230),
+               (120, 60, 160), (60, 120, 200), (160, 160, 40)]
+
+
+class FrameRecorder:
+    """Keeps annotated frames of a :class:`~central.physical.executor.PhysicalExecutor` run."""
+
+    def __init__(self, out_dir: str | Path, every_frames: int = 5, max_frames: int = 600,
+                 png_every: int = 60) -> None:
+        if every_frames < 1 or max_frames < 1 or png_every < 1:
+            raise ValueError("every_frames, max_frames and png_every must be at least 1, got "
+                             f"{every_frames}, {max_frames}, {png_every}")
+        self.out = Path(out_dir)
+        self.every = every_frames
+        self.max_frames = max_frames
+        self.png_every = png_every
+        self.frames: list[np.ndarray] = []
+        self._seen = -1
+        self.last_raw: np.ndarray | None = None
+        self.last_poses_px: np.ndarray | None = None
+
+    def maybe_record(self, executor: Any) -> bool:
+        """Record the executor's latest frame when its turn has come; True if it did."""
+        loop = executor.loop
+        n = int(loop.stats.frames)
+        if n == self._seen or n % self.every:
+            return False
+        self._seen = n
+        image = getattr(loop, "last_image", None)
+        if image is None:
+            image = loop.world.render()
+        self.frames.append(self.annotate(image, executor))
+        if len(self.frames) > self.max_frames:  # keep the run's whole span, thinned evenly
+            self.frames = self.frames[::2]
+            self.every *= 2
+        return True
+
+    def grid_lines_px(self, executor: Any) -> list[tuple[tuple[float, float],
+                                                           tuple[float, float]]]:
+        cal = executor.loop.calibration
+        fr = executor.frame
+        lines = []
+        for r in range(fr.rows + 1):
+            y = r * fr.cell_size_m
+            lines.append(((0.0, y), (fr.width_m, y)))
+        for c in range(fr.cols + 1):
+            x = c * fr.cell_size_m
+            lines.append(((x, 0.0), (x, fr.height_m)))
+        out = []
+        for a, b in lines:
+            pa, pb = cal.to_image(np.array([a, b]))
+            out.append(((float(pa[0]), float(pa[1])), (float(pb[0]), float(pb[1]))))
+        return out
+
+    def poses_px(self, executor: Any) -> np.ndarray:
+        """``(N, 3) [u, v, heading_rad]`` of the tracked robots in image coordinates."""
+        cal = executor.loop.calibration
+        poses = np.asarray(executor.poses(), dtype=float)
+        ahead = poses[:, :2] + 0.06 * np.c_[np.cos(poses[:, 2]), np.sin(poses[:, 2])]
+        p0 = cal.to_image(poses[:, :2])
+        p1 = cal.to_image(ahead)
+        heading = np.arctan2(p1[:, 1] - p0[:, 1], p1[:, 0] - p0[:, 0])
+        return np.c_[p0, heading]
+
+    def annotate(self, image_rgb: np.ndarray, executor: Any) -> np.ndarray:
+        img = cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2BGR)
+        scale = max(1, 480 // max(1, img.shape[0]))
+        if scale > 1:
+            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+        cal = executor.loop.calibration
+        fr = executor.frame
+        obstacles = np.asarray(executor.obstacles, dtype=bool)
+        for r in range(fr.rows):
+            for c in range(fr.cols):
+                goal = executor.goal == (r, c)
+                if not (obstacles[r, c] or goal):
+                    continue
+                x, y = fr.cell_center((r, c))
+                h = 0.35 * fr.cell_size_m
+                quad = np.array([[x - h, y - h], [x + h, y - h], [x + h, y + h], [x - h, y + h]])
+                px = (cal.to_image(quad) * scale).astype(np.int32)
+                color = (40, 180, 40) if goal else (40, 40, 200)
+                cv2.polylines(img, [px], True, color, 1, cv2.LINE_AA)
+        for (a, b) in self.grid_lines_px(executor):
+            cv2.line(img, (int(a[0] * scale), int(a[1] * scale)),
+                     (int(b[0] * scale), int(b[1] * scale)), (0, 220, 255), 1, cv2.LINE_AA)
+        poses = self.poses_px(executor)
+        lost = np.asarray(executor.loop.lost, dtype=bool)
+        ground = np.asarray(executor.poses(), dtype=float)[:, :2]
+        rim = cal.to_image(ground + np.array([0.05, 0.0]))  # a robot is 10 cm across
+        for k, (u, v, th) in enumerate(poses):
+            radius = max(4, int(np.hypot(rim[k, 0] - u, rim[k, 1] - v) * scale))
+            color = (128, 128, 128) if lost[k] else _COLORS_BGR[k % len(_COLORS_BGR)]
+            cu, cv = int(u * scale), int(v * scale)
+            cv2.circle(img, (cu, cv), radius, color, 2, cv2.LINE_AA)
+            cv2.line(img, (cu, cv), (int(cu + 1.6 * radius * np.cos(th)),
+                                     int(cv + 1.6 * radius * np.sin(th))), color, 2, cv2.LINE_AA)
+            cv2.putText(img, str(k), (cu + radius, cv - radius), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.5, color, 1, cv2.LINE_AA)
+        cv2.putText(img, f"t = {executor.sim_time_s:6.1f} s", (8, 18), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        self.last_raw = np.ascontiguousarray(image_rgb).copy()
+        self.last_poses_px = poses
+        return img
+
+    def write(self, executor: Any | None = None) -> list[Path]:
+        """Write the kept frames: a few PNGs, ``camera_overlay.png`` and ``run.gif``."""
+        if not self.frames:
+            return []
+        self.out.mkdir(parents=True, exist_ok=True)
+        written = []
+        step = max(1, len(self.frames) // 4)
+        for i in list(range(0, len(self.frames), step))[:4] + [len(self.frames) - 1]:
+            p = self.out / f"frame_{i:04d}.png"
+            cv2.imwrite(str(p), self.frames[i])
+            written.append(p)
+        if executor is not None and self.last_raw is not None and self.last_poses_px is not None:
+            from fleet import plots
+
+            written += plots.plot_camera_overlay(
+                self.last_raw, self.grid_lines_px(executor), self.last_poses_px,
+                [f"robot {k}" for k in range(len(self.last_poses_px))],
+                self.out / "camera_overlay.png",
+                title="Maze superimposed on the camera image, tracked poses (seed1 Fig. 3)")
+        try:
+            from PIL import Image
+        except ImportError:
+            return written
+        gif = self.out / "run.gif"
+        frames = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in self.frames]
+        frames[0].save(gif, save_all=True, append_images=frames[1:], duration=80, loop=0,
+                       optimize=True)
+        written.append(gif)
+        return written

@@ -760,13 +760,6 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                                          "lost_reports": st.lost_reports,
                                          "guard_stops": st.guard_stops, "frames": st.frames})
             service.release_held()
-            if recorder is not None:
-                try:
-                    for path in recorder.write(ex):
-                        print(f"central: wrote {path}", flush=True)
-                except (OSError, ValueError) as exc:  # a figure is never worth the results
-                    print(f"central: could not write the camera frames: {exc}",
-                          file=sys.stderr, flush=True)
             node.close()
             if config.status_file is not None:
                 st_all = service.status(node.rejections.snapshot(), set(node.alive))
@@ -774,6 +767,13 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                 tmp.write_text(json.dumps(st_all, indent=1, default=str), encoding="utf-8")
                 tmp.replace(config.status_file)
             service.close()
+            if recorder is not None:  # last: results first, pictures after
+                try:
+                    for path in recorder.write(ex):
+                        print(f"central: wrote {path}", flush=True)
+                except (OSError, ValueError) as exc:  # a figure is never worth the results
+                    print(f"central: could not write the camera frames: {exc}",
+                          file=sys.stderr, flush=True)
             if install_signals:
                 exit_watchdog(rc, CLOSE_TIMEOUT_S)
     finally:

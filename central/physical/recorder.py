@@ -23,7 +23,7 @@ _COLORS_BGR = [(40, 40, 230), (230, 120, 30), (40, 180, 40), (200, 40, 200), (30
 class FrameRecorder:
     """Keeps annotated frames of a :class:`~central.physical.executor.PhysicalExecutor` run."""
 
-    def __init__(self, out_dir: str | Path, every_frames: int = 5, max_frames: int = 600,
+    def __init__(self, out_dir: str | Path, every_frames: int = 5, max_frames: int = 150,
                  png_every: int = 60) -> None:
         if every_frames < 1 or max_frames < 1 or png_every < 1:
             raise ValueError("every_frames, max_frames and png_every must be at least 1, got "
@@ -146,7 +146,6 @@ class FrameRecorder:
             return written
         gif = self.out / "run.gif"
         frames = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in self.frames]
-        frames[0].save(gif, save_all=True, append_images=frames[1:], duration=80, loop=0,
-                       optimize=True)
+        frames[0].save(gif, save_all=True, append_images=frames[1:], duration=80, loop=0)
         written.append(gif)
         return written

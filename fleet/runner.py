@@ -173,6 +173,26 @@ class Fleet:
         self._decls.append(self.session.liveliness().declare_subscriber(
             m.key_alive_central(c.fleet), self._on_central, history=True))
 
+    def stream_camera(self, live: Any, max_hz: float = 2.0) -> None:
+        """Show the world's camera frames in the live view (at most ``max_hz``, as JPEG)."""
+        from central.view import jpeg_from_rgb
+
+        last = [0.0]
+
+        def on_frame(sample: Any) -> None:
+            now = time.monotonic()
+            if now - last[0] < 1.0 / max_hz:
+                return
+            last[0] = now
+            try:
+                _, _, image = m.decode_frame(bytes(sample.payload.to_bytes()))
+                live.state.set_camera(jpeg_from_rgb(image))
+            except (m.Rejected, ValueError):
+                self.rejections.count("camera_frame")
+
+        self._decls.append(self.session.declare_subscriber(
+            m.key_world_frames(self.config.fleet), on_frame))
+
     def _on_progress(self, sample: Any) -> None:
         try:
             msg = m.decode(bytes(sample.payload.to_bytes()), m.Progress, agents=self.config.agents)
@@ -458,6 +478,8 @@ def main(config: RunConfig) -> int:
             live = LiveView(fleet.session, config.fleet, config.view, maze=maze,
                             agents=config.agents, executor=config.executor,
                             allow_remote=config.view_remote).start()
+            if config.executor == "physical":
+                fleet.stream_camera(live)
         if config.progress and config.json_progress:
             print(json.dumps({"event": "start", "router": fleet.endpoint, "fleet": config.fleet,
                               "agents": config.agents, "out": str(config.out),

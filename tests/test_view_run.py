@@ -52,3 +52,33 @@ def test_run_serves_a_live_view_that_updates(tmp_path):
                 proc.kill()
         out = proc.communicate()[0].decode(errors="replace")
     assert "live view at http://127.0.0.1:" in out
+
+
+def test_physical_run_streams_the_camera_to_the_view(tmp_path):
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "run", "--executor", "physical",
+         "--maze", str(ROOT / "mazes/seed2_fig2.maze"), "--agents", "1", "--trials", "2",
+         "--planning", "20", "--cruise", "8", "--out", str(tmp_path / "out"),
+         "--view", f"127.0.0.1:{port}", "--fleet", f"c{port}", "--quiet"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    jpeg = b""
+    try:
+        deadline = time.monotonic() + 150
+        while time.monotonic() < deadline and proc.poll() is None and not jpeg:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/camera.jpg",
+                                            timeout=2) as r:
+                    jpeg = r.read()
+            except OSError:
+                time.sleep(0.2)  # no server or no frame yet (404)
+        assert jpeg[:2] == b"\xff\xd8", "the view never served a camera frame"
+        assert proc.wait(timeout=180) == 0
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        proc.communicate()

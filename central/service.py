@@ -531,6 +531,7 @@ class PhysicalStepService(StepService):
         self._submit: list[tuple[int, int, int]] = []
         self._held: dict[tuple[int, int], list[_HeldQuery]] = {}
         self._estop: list[tuple[bool, str]] = []
+        self._lift: list[int] = []
         self._journal = None
         if journal is not None:
             if journal.exists():
@@ -582,6 +583,12 @@ class PhysicalStepService(StepService):
             _drop(h.query)
         return None
 
+    def leave(self, k: int) -> None:
+        """The agent has finished: off the floor, and its robot lifted away (by the loop)."""
+        super().leave(k)
+        with self.lock:
+            self._lift.append(k)
+
     def request_estop(self, on: bool, source: str) -> None:
         with self.lock:
             self._estop.append((on, source))
@@ -601,6 +608,15 @@ class PhysicalStepService(StepService):
         with self.lock:
             submit, self._submit = self._submit, []
             estop, self._estop = self._estop, []
+            lift, self._lift = self._lift, []
+        for k in lift:
+            if k in ex.lifted:
+                continue
+            try:
+                ex.lift(k)
+            except ValueError:  # still moving: try again on the next pump
+                with self.lock:
+                    self._lift.append(k)
         for on, source in estop:
             ex.estop(on, source)
         for k, action, seq in submit:

@@ -544,12 +544,18 @@ class WorldStep:
     op: str
     dt_s: float
     wheels: list[tuple[int, float, float]]
+    lift: tuple[int, ...] = ()
+    """Robots to take off the floor first (their agents have finished)."""
 
 
 def encode_world_step(seq: int, op: str, dt_s: float,
-                      wheels: list[tuple[int, float, float]]) -> bytes:
-    return _pack({"t": "wstep", "q": int(seq), "op": op, "dt": float(dt_s),
-                  "w": [[int(k), float(lft), float(r)] for k, lft, r in wheels]})
+                      wheels: list[tuple[int, float, float]],
+                      lift: tuple[int, ...] = ()) -> bytes:
+    d: dict[str, Any] = {"t": "wstep", "q": int(seq), "op": op, "dt": float(dt_s),
+                         "w": [[int(k), float(lft), float(r)] for k, lft, r in wheels]}
+    if lift:
+        d["lift"] = [int(k) for k in lift]
+    return _pack(d)
 
 
 def decode_world_step(data: bytes | bytearray, n_robots: int) -> WorldStep:
@@ -560,7 +566,11 @@ def decode_world_step(data: bytes | bytearray, n_robots: int) -> WorldStep:
     dt = _float(d, "dt", MAX_STEP_S)
     if dt < 0.0:
         raise Rejected("out_of_range", f"dt={dt} < 0")
-    return WorldStep(seq, op, dt, _wheel_list(d, n_robots))
+    lift = d.get("lift", [])
+    if (not isinstance(lift, list) or len(lift) > n_robots
+            or any(type(k) is not int or not 0 <= k < n_robots for k in lift)):
+        raise Rejected("out_of_range", f"'lift' is not a list of robots: {lift!r:.40}")
+    return WorldStep(seq, op, dt, _wheel_list(d, n_robots), tuple(lift))
 
 
 def encode_world_state(seq: int, t_s: float, poses: Any, frame: bytes | None = None) -> bytes:

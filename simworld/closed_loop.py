@@ -83,6 +83,8 @@ class ClosedLoop:
         self.stats = LoopStats(deliveries=np.zeros(self.n, dtype=np.int64))
         self.last: TrackResult | None = None
         self.last_image: np.ndarray | None = None
+        #: Robots taken off the floor: not controlled, and no obstacle for the guard.
+        self.removed = np.zeros(self.n, dtype=bool)
         self.poses = np.zeros((self.n, 3))
         self.halt_lost = halt_lost
         #: Robots held at zero wheel speed (their controllers are not stepped).
@@ -171,7 +173,7 @@ class ClosedLoop:
                                              int(res.frames_lost.max()))
             self.stats.lost_robot_frames += int(res.lost.sum())
         self.poses = poses
-        hold = self.halted | (self.lost if self.halt_lost else False)
+        hold = self.halted | (self.lost if self.halt_lost else False) | self.removed
         wheels = np.zeros((self.n, 2))
         travel_left = np.zeros(self.n)
         for k, ctl in enumerate(self.controllers):
@@ -182,7 +184,11 @@ class ClosedLoop:
             travel_left[k] = cmd.distance_m
         if self.guard is not None:
             active = ~self.lost if self.halt_lost else None
-            wheels, stopped = self.guard.apply(poses, wheels, active, travel_left)
+            guard_poses = poses
+            if self.removed.any():  # lifted robots are nowhere near the others
+                guard_poses = np.array(poses, dtype=float)
+                guard_poses[self.removed, :2] = 1e6 * (1 + np.flatnonzero(self.removed))[:, None]
+            wheels, stopped = self.guard.apply(guard_poses, wheels, active, travel_left)
             self.stats.guard_stops += int(stopped.sum())
         for k in range(self.n):
             if self.controllers[k].target is not None or (self._commanded[k] and hold[k]):

@@ -148,6 +148,8 @@ class WorldNode:
                 return
             frame: bytes | None = None
             with self.lock:
+                for k in req.lift:
+                    self.world.lift(k)
                 self._apply(req.wheels)
                 if req.op == "step":
                     self.world.step(req.dt_s)

@@ -288,6 +288,7 @@ class World:
             raise ValueError(f"need {n_robots} start cells, got {len(cells)}")
         self._robots: list[int] = []
         self._wheel_cmd = np.zeros((n_robots, 2))
+        self._lifted: set[int] = set()
         self._last_cmd_s = np.full(n_robots, -math.inf)
         self._build_robots(cells[:n_robots], yaw0_rad)
         self.camera = self._make_camera(camera_elevation_deg)
@@ -454,10 +455,33 @@ class World:
     def sim_time_s(self) -> float:
         return self._sim_steps * PHYSICS_DT_S
 
+    def lift(self, robot: int) -> None:
+        """Take robot ``robot`` off the floor, as a person would lift it away (SPEC §6).
+
+        It is parked far outside the camera's view, its wheels stopped; later wheel commands
+        to it are ignored. Used when its agent has finished its trials.
+        """
+        if not 0 <= robot < self.n_robots:
+            raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        self._lifted.add(robot)
+        self._wheel_cmd[robot] = (0.0, 0.0)
+        self._apply_wheels(robot)
+        park = [-50.0 - 2.0 * robot, -50.0, 0.05]
+        p.resetBasePositionAndOrientation(self._robots[robot], park, [0, 0, 0, 1],
+                                          physicsClientId=self._client)
+        p.resetBaseVelocity(self._robots[robot], [0, 0, 0], [0, 0, 0],
+                            physicsClientId=self._client)
+
+    @property
+    def lifted(self) -> frozenset[int]:
+        return frozenset(self._lifted)
+
     def set_wheel_speeds(self, robot: int, left_rad_s: float, right_rad_s: float) -> None:
         """Command robot ``robot``'s wheels (rad/s, positive drives forward); feeds the watchdog."""
         if not 0 <= robot < self.n_robots:
             raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        if robot in self._lifted:
+            return  # off the floor
         for name, v in (("left_rad_s", left_rad_s), ("right_rad_s", right_rad_s)):
             if not math.isfinite(v):
                 raise ValueError(f"{name} must be finite, got {v}")

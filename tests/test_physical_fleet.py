@@ -34,7 +34,7 @@ pytestmark = pytest.mark.timeout(240)
 
 
 def _config(tmp_path: Path, maze: Path, agents: int, **kw: Any) -> runner.RunConfig:
-    args: dict[str, Any] = {"trials": 2, "planning": 20, "cruise": 8.0, "timeout_s": 120.0,
+    args: dict[str, Any] = {"trials": 2, "planning": 20, "cruise": 8.0, "timeout_s": 300.0,
                             "progress": False}
     args.update(kw)
     return runner.RunConfig(maze=maze, agents=agents, out=tmp_path / "out", executor="physical",

@@ -41,6 +41,6 @@ def test_recorder_draws_grid_cells_and_robots(tmp_path: Path) -> None:
     red_robot = np.all(np.abs(frame.astype(int) - (40, 40, 230)) < 40, axis=2)
     assert red_robot.sum() > 20
     gif = Image.open(tmp_path / "camera" / "run.gif")
-    assert gif.n_frames == len(rec.frames)
+    assert 5 < gif.n_frames <= len(rec.frames)  # identical consecutive frames are merged
     overlay = cv2.imread(str(tmp_path / "camera" / "camera_overlay.png"))
     assert overlay is not None and overlay.std() > 10

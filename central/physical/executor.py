@@ -198,6 +198,7 @@ class PhysicalExecutor:
         self.estop_latch = EStopLatch()
         self._pending: list[tuple[int, int, int]] = []
         self._moves: dict[int, _Move] = {}
+        self.lifted: set[int] = set()
         self._lost_reported = np.zeros(self.n, dtype=bool)
         self._due_s = source.sim_time_s
         self._stats = ExecutorStats()
@@ -262,6 +263,22 @@ class PhysicalExecutor:
         self._pending.append((agent, int(action), int(seq)))
         self._stats.submitted += 1
 
+    def lift(self, agent: int) -> None:
+        """Take ``agent``'s robot off the floor (its trials are done): it blocks nobody after.
+
+        The world parks it out of view; it no longer counts for arbitration, the onboard
+        sensor or the separation guard.
+        """
+        if not 0 <= agent < self.n:
+            raise ValueError(f"agent must be in 0..{self.n - 1}, got {agent}")
+        if agent in self._moves:
+            raise ValueError(f"agent {agent} is still moving")
+        self.lifted.add(agent)
+        self.loop.removed[agent] = True
+        lift = getattr(self.world, "lift", None)
+        if lift is not None:
+            lift(agent)
+
     def estop(self, on: bool, source: str = "operator") -> None:
         """Engage (``on``) or release the emergency stop held by ``source``."""
         t = self.world.sim_time_s
@@ -293,7 +310,7 @@ class PhysicalExecutor:
         for k in range(self.n):
             if k not in self._moves and not self.loop.lost[k]:
                 self._cell[k] = self._measured_cell(k)
-        positions = {k: self._cell[k] for k in range(self.n)}
+        positions = {k: self._cell[k] for k in range(self.n) if k not in self.lifted}
         in_flight = {k: m.target for k, m in self._moves.items()}
         requests: list[Request] = []
         actions: dict[int, tuple[int, int]] = {}
@@ -464,6 +481,9 @@ def drive_agents(executor: StepExecutor, agents: Sequence[Agent], legs: int,
                         apply_message(agents[j], msg)
             if agent.legs_done >= legs:
                 done[k] = True
+                lift = getattr(executor, "lift", None)
+                if lift is not None:
+                    lift(k)  # off the floor: a finished robot never blocks the others
             else:
                 agent.plan()
     out_legs = []

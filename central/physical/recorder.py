@@ -145,7 +145,12 @@ class FrameRecorder:
         except ImportError:
             return written
         gif = self.out / "run.gif"
-        frames = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in self.frames]
+        # Half size for the animation: quantizing big frames is what takes time at exit.
+        frames = [Image.fromarray(cv2.cvtColor(cv2.resize(f, None, fx=0.5, fy=0.5,
+                                                           interpolation=cv2.INTER_AREA),
+                                               cv2.COLOR_BGR2RGB)
+                                  ).quantize(colors=64, method=Image.Quantize.FASTOCTREE)
+                  for f in self.frames]
         frames[0].save(gif, save_all=True, append_images=frames[1:], duration=80, loop=0)
         written.append(gif)
         return written

@@ -53,6 +53,7 @@ class ZenohWorld:
         self._t: float = info["time"]
         self._truth = np.zeros((self.n_robots, 3))
         self._pending: dict[int, tuple[float, float]] = {}
+        self._lift: set[int] = set()
         self._seq = 0
         self.queries = 0
 
@@ -94,6 +95,13 @@ class ZenohWorld:
         self._pending.pop(robot, None)  # keep the order of the latest commands
         self._pending[robot] = (float(left_rad_s), float(right_rad_s))
 
+    def lift(self, robot: int) -> None:
+        """Queue taking ``robot`` off the floor; done with the next step or render."""
+        if not 0 <= robot < self.n_robots:
+            raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        self._lift.add(robot)
+        self._pending.pop(robot, None)
+
     def step(self, dt_s: float) -> None:
         """Advance the remote physics by ``dt_s`` (the world rounds to whole physics steps)."""
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
@@ -116,8 +124,8 @@ class ZenohWorld:
 
     def _query(self, op: str, dt_s: float) -> bytes:
         self._seq += 1
-        wheels = [(k, lr[0], lr[1]) for k, lr in self._pending.items()]
-        payload = m.encode_world_step(self._seq, op, dt_s, wheels)
+        wheels = [(k, lr[0], lr[1]) for k, lr in self._pending.items() if k not in self._lift]
+        payload = m.encode_world_step(self._seq, op, dt_s, wheels, tuple(sorted(self._lift)))
         for _ in range(max(1, self.retries)):
             self.queries += 1
             for reply in self.session.get(m.key_world_step(self.fleet), payload=payload,
@@ -131,6 +139,7 @@ class ZenohWorld:
                     self.rejections.count(exc.reason)
                     continue
                 self._pending.clear()
+                self._lift.clear()  # done: the world has parked them
                 self._t = t
                 self._truth = np.asarray(poses, dtype=float)
                 if op == "render" and not frame:

@@ -45,6 +45,7 @@ from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
 from fleet.grid import Cell, Outcome, step_cell
 from fleet.learner import PRESETS, BlockReason
 from fleet.maze import Maze, MazeError, load_maze
+from fleet.transport import undeclare_all
 
 EXECUTORS = ("grid", "physical")
 
@@ -428,15 +429,7 @@ class CentralNode:
         return freed
 
     def close(self) -> None:
-        for d in self._decls:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
+        undeclare_all(*self._decls, self._token)
 
 
 def main(config: CentralConfig, stop: threading.Event | None = None,

@@ -50,6 +50,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
+from fleet.transport import undeclare_all
+
 PAGE_PATH = Path(__file__).with_name("view_page.html")
 #: Float arrays (``w``, ``E``) travel as integers of value * VALUE_SCALE (the page draws, it does
 #: not learn: three decimals are plenty); the document says so in ``value_scale``.
@@ -725,11 +727,7 @@ class ZenohSource:
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
-        for d in self._decls:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
+        undeclare_all(*self._decls)
         self._decls = []
 
 

@@ -49,7 +49,7 @@ from fleet.learner import (
     agent_rng,
     make_agent,
 )
-from fleet.transport import LossSpec, LossyLink, client_config, loss_rng
+from fleet.transport import LossSpec, LossyLink, client_config, loss_rng, undeclare_all
 
 Agent = DynaAgent | DynaQAgent
 CHANNEL_STEP, CHANNEL_DISCOVERY, CHANNEL_VALUE = 0, 1, 2
@@ -536,15 +536,7 @@ class AgentNode:
     def close(self) -> None:
         for link in (self.disc_link, self.value_link):
             link.close()
-        for d in self._decls:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
-        try:
-            self._token.undeclare()
-        except Exception:
-            pass
+        undeclare_all(*self._decls, self._token)
 
 
 def main(config: AgentConfig, stop: threading.Event | None = None,

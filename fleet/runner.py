@@ -41,6 +41,7 @@ from fleet.transport import (
     free_port,
     router_config,
     tcp_endpoint,
+    undeclare_all,
 )
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -390,11 +391,7 @@ class Fleet:
 
     def close(self) -> None:
         self.stop()
-        for d in self._decls:
-            try:
-                d.undeclare()
-            except Exception:
-                pass
+        undeclare_all(*self._decls)
         if self.session is not None:
             self.session.close()
             self.session = None

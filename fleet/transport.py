@@ -240,3 +240,13 @@ __all__ = [
     "client_config", "client_settings", "free_port", "loss_rng", "router_config",
     "router_settings", "tcp_endpoint",
 ]
+
+
+def undeclare_all(*declarations: Any) -> None:
+    """Undeclare zenoh subscribers, queryables and tokens at shutdown, whatever state they are
+    in (a session already closed, a router gone): closing must never raise."""
+    for d in declarations:
+        try:
+            d.undeclare()
+        except Exception:  # best effort at shutdown
+            pass

@@ -169,9 +169,10 @@ class ClosedLoop:
             self.last = res
             poses = res.poses
             self.lost = res.lost.copy()
+            present = ~self.removed  # a robot lifted off the floor is not lost
             self.stats.max_frames_lost = max(self.stats.max_frames_lost,
-                                             int(res.frames_lost.max()))
-            self.stats.lost_robot_frames += int(res.lost.sum())
+                                             int(res.frames_lost[present].max(initial=0)))
+            self.stats.lost_robot_frames += int(res.lost[present].sum())
         self.poses = poses
         hold = self.halted | (self.lost if self.halt_lost else False) | self.removed
         wheels = np.zeros((self.n, 2))

@@ -366,6 +366,8 @@ class PhysicalExecutor:
         assert res is not None
         t = self.world.sim_time_s
         for k in range(self.n):
+            if k in self.lifted:
+                continue  # off the floor on purpose: not lost
             if res.frames_lost[k] >= self.lost_limit_frames and not self._lost_reported[k]:
                 self._lost_reported[k] = True
                 self._stats.lost_reports += 1

@@ -92,6 +92,9 @@ class CentralConfig:
     """Physical executor: how long to wait for the world process at start."""
     record: Path | None = None
     """Physical executor: write annotated camera frames and ``run.gif`` into this directory."""
+    view: str | None = None
+    """Grid executor: serve the live web view on ``HOST:PORT`` (loopback unless told)."""
+    view_remote: bool = False
 
     def __post_init__(self) -> None:
         m.check_fleet(self.fleet)
@@ -469,10 +472,21 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             print(f"central: fleet {config.fleet!r}, maze {maze.name} {maze.rows}x{maze.cols}, "
                   f"{agents} agents, journal replayed "
                   f"{service.counters['journal_replayed']} steps", flush=True)
+            live = None
+            if config.view is not None:
+                from central.view import LiveView
+
+                live = LiveView(session, config.fleet, config.view, maze=maze, agents=agents,
+                                allow_remote=config.view_remote).start()
+                print(f"central: live view at {live.url}", flush=True)
             started = time.monotonic()
-            while not stop.wait(0.05):
-                for k in node.sweep(started):
-                    print(f"central: agent {k} is gone, its cell is free", flush=True)
+            try:
+                while not stop.wait(0.05):
+                    for k in node.sweep(started):
+                        print(f"central: agent {k} is gone, its cell is free", flush=True)
+            finally:
+                if live is not None:
+                    live.close()
             node.close()
             write_status()
             service.close()
@@ -834,6 +848,10 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--status-file", default=None)
     p.add_argument("--record", default=None, metavar="DIR",
                    help="physical: write annotated camera frames and run.gif into DIR")
+    p.add_argument("--view", default=None, metavar="HOST:PORT",
+                   help="grid: serve the live web view, e.g. 127.0.0.1:8080")
+    p.add_argument("--view-remote", action="store_true",
+                   help="allow --view on a non-loopback address")
     a = p.parse_args(argv)
     try:
         connect = tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"]))
@@ -843,7 +861,8 @@ def cli_main(argv: list[str]) -> int:
             agents=a.agents or None, journal=Path(a.journal) if a.journal else None,
             grace_s=a.grace, status_file=Path(a.status_file) if a.status_file else None,
             executor=a.executor, link=a.link, camera_hz=a.camera_hz,
-            cruise_wheel_rad_s=a.cruise, record=Path(a.record) if a.record else None)
+            cruise_wheel_rad_s=a.cruise, record=Path(a.record) if a.record else None,
+            view=a.view, view_remote=a.view_remote)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if a.maze is not None and not Path(a.maze).exists():

@@ -82,3 +82,42 @@ def test_physical_run_streams_the_camera_to_the_view(tmp_path):
             except subprocess.TimeoutExpired:
                 proc.kill()
         proc.communicate()
+
+
+def test_central_serves_the_view_on_its_own(tmp_path):
+    import zenoh
+
+    from fleet.transport import router_config, tcp_endpoint
+
+    router = tcp_endpoint(free_port())
+    port = free_port()
+    with zenoh.open(router_config([router])):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "fleet.cli", "central", "--executor", "grid", "--maze",
+             str(ROOT / "mazes/two_robot.maze"), "--agents", "2", "--fleet", f"cv{port}",
+             "--router", router, "--view", f"127.0.0.1:{port}"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        state = None
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline and proc.poll() is None:
+                try:
+                    with urllib.request.urlopen(f"http://127.0.0.1:{port}/state",
+                                                timeout=2) as r:
+                        state = json.loads(r.read())
+                except OSError:
+                    time.sleep(0.1)
+                    continue
+                if state.get("central_alive") and len(state.get("agents", [])) == 2:
+                    break
+                time.sleep(0.1)
+            assert state is not None and state["shape"] == [8, 10]
+            assert state["central_alive"] and len(state["agents"]) == 2
+        finally:
+            proc.terminate()
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+            out = proc.communicate()[0].decode(errors="replace")
+    assert "live view at http://127.0.0.1:" in out

@@ -18,7 +18,7 @@ def test_run_serves_a_live_view_that_updates(tmp_path):
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "fleet.cli", "run", "--maze", str(ROOT / "mazes/two_robot.maze"),
-         "--agents", "2", "--trials", "2", "--out", str(tmp_path / "out"),
+         "--agents", "2", "--trials", "4", "--out", str(tmp_path / "out"),
          "--view", f"127.0.0.1:{port}", "--fleet", f"v{port}"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     seen: list[int] = []

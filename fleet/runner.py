@@ -374,7 +374,10 @@ class Fleet:
         self._reap(procs, timeout_s)
         if self.central is not None and self.central.poll() is None:
             self.central.send_signal(signal.SIGTERM)
-            self._reap([self.central], timeout_s)
+            # A physical central may be inside a world query when told to stop; let it finish
+            # and write its status and journal rather than kill it.
+            self._reap([self.central],
+                       timeout_s if self.config.executor == "grid" else 3 * timeout_s)
         if self.world is not None and self.world.poll() is None:
             self.world.send_signal(signal.SIGTERM)
             self._reap([self.world], timeout_s)

@@ -37,7 +37,7 @@ class ZenohWorld:
     """A :class:`~simworld.world.World` look-alike whose physics runs in the world process."""
 
     def __init__(self, session: Any, fleet: str, wait_s: float = 60.0,
-                 query_timeout_s: float = 10.0, retries: int = 3) -> None:
+                 query_timeout_s: float = 3.0, retries: int = 5) -> None:
         self.session = session
         self.fleet = m.check_fleet(fleet)
         self.query_timeout_s = float(query_timeout_s)

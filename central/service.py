@@ -29,14 +29,12 @@ releases the emergency stop on the fleet's stop key (:mod:`central.estop`).
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import IO, Any
 
 from central.arbitration import Request, arbitrate
@@ -45,7 +43,7 @@ from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
 from fleet.grid import Cell, Outcome, step_cell
 from fleet.learner import PRESETS, BlockReason
 from fleet.maze import Maze, MazeError, load_maze
-from fleet.transport import undeclare_all
+from fleet.transport import stop_on_signals, undeclare_all
 
 EXECUTORS = ("grid", "physical")
 
@@ -210,16 +208,23 @@ class StepService:
         return m.StepReply(m.CENTRAL_ID, seq, k, int(Outcome.BLOCKED), rec.cell, False,
                            int(BlockReason.ROBOT_AHEAD), True, status, rec.last_seq)
 
+    def _unknown_or_replay(self, rec: AgentRecord, k: int, seq: int) -> m.StepReply | None:
+        """Refuse an agent that has not joined; replay the answer to a retried step. (Lock held.)"""
+        if not rec.joined:
+            return self._refuse(rec, k, seq, "unknown_agent")
+        if seq == rec.last_seq and rec.last_reply is not None:
+            rec.replayed += 1
+            self.counters["replayed"] += 1
+            return rec.last_reply
+        return None
+
     def step(self, msg: m.StepRequest) -> m.StepReply:
         k = msg.sender
         with self.lock:
             rec = self.records[k]
-            if not rec.joined:
-                return self._refuse(rec, k, msg.seq, "unknown_agent")
-            if msg.seq == rec.last_seq and rec.last_reply is not None:
-                rec.replayed += 1
-                self.counters["replayed"] += 1
-                return rec.last_reply
+            early = self._unknown_or_replay(rec, k, msg.seq)
+            if early is not None:
+                return early
             if msg.seq != rec.last_seq + 1:
                 return self._refuse(rec, k, msg.seq, "stale")
             if msg.cell != rec.cell:
@@ -448,12 +453,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
     maze = load_maze(config.maze)
     agents = config.agents if config.agents is not None else len(maze.starts)
     service = StepService(maze, agents, rank_for(config.preset, agents), config.journal)
-    stop = stop or threading.Event()
-    if install_signals:
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            stop.set()
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals(stop, install_signals)
     conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
     node: CentralNode | None = None
 
@@ -564,12 +564,9 @@ class PhysicalStepService(StepService):
         k = msg.sender
         with self.lock:
             rec = self.records[k]
-            if not rec.joined:
-                return self._refuse(rec, k, msg.seq, "unknown_agent")
-            if msg.seq == rec.last_seq and rec.last_reply is not None:
-                rec.replayed += 1
-                self.counters["replayed"] += 1
-                return rec.last_reply
+            early = self._unknown_or_replay(rec, k, msg.seq)
+            if early is not None:
+                return early
             if self._inflight.get(k) != msg.seq:
                 if msg.seq != rec.last_seq + 1 or k in self._inflight:
                     return self._refuse(rec, k, msg.seq, "stale")
@@ -722,12 +719,7 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
     from simworld.world import World
 
     assert config.agents is not None
-    stop = stop or threading.Event()
-    if install_signals:
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            stop.set()
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals(stop, install_signals)
     conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
     service: PhysicalStepService | None = None
     node: PhysicalCentralNode | None = None

@@ -22,13 +22,11 @@ from __future__ import annotations
 import json
 import os
 import random
-import signal
 import threading
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import msgpack
@@ -49,7 +47,14 @@ from fleet.learner import (
     agent_rng,
     make_agent,
 )
-from fleet.transport import LossSpec, LossyLink, client_config, loss_rng, undeclare_all
+from fleet.transport import (
+    LossSpec,
+    LossyLink,
+    client_config,
+    loss_rng,
+    stop_on_signals,
+    undeclare_all,
+)
 
 Agent = DynaAgent | DynaQAgent
 CHANNEL_STEP, CHANNEL_DISCOVERY, CHANNEL_VALUE = 0, 1, 2
@@ -544,12 +549,7 @@ def main(config: AgentConfig, stop: threading.Event | None = None,
     """Run one agent until its trials are done or SIGTERM/SIGINT. Returns the exit code."""
     import zenoh
 
-    stop = stop or threading.Event()
-    if install_signals:
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            stop.set()
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals(stop, install_signals)
     conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
     code = EXIT_STOPPED
     with zenoh.open(conf) as session:

@@ -250,3 +250,17 @@ def undeclare_all(*declarations: Any) -> None:
             d.undeclare()
         except Exception:  # best effort at shutdown
             pass
+
+
+def stop_on_signals(stop: threading.Event | None = None, install: bool = True
+                    ) -> threading.Event:
+    """The event a process's main loop watches; SIGTERM and SIGINT set it when ``install``."""
+    import signal
+
+    event = stop or threading.Event()
+    if install:
+        def on_signal(signum: int, frame: object) -> None:
+            event.set()
+        signal.signal(signal.SIGTERM, on_signal)
+        signal.signal(signal.SIGINT, on_signal)
+    return event

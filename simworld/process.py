@@ -24,13 +24,11 @@ commands stop arriving. Every received message is validated; a bad one is counte
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from fleet import messages as m
@@ -217,18 +215,13 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
 
     from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
     from fleet.maze import MazeError, load_maze
-    from fleet.transport import client_config
+    from fleet.transport import client_config, stop_on_signals
     from simworld.world import World
 
     maze = load_maze(config.maze)
     if config.agents > len(maze.starts):
         raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
-    stop = stop or threading.Event()
-    if install_signals:
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            stop.set()
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals(stop, install_signals)
     world = World(maze, config.agents, cell_size_m=config.cell_size_m, image_size=config.image,
                   seed=config.seed, start_cells=list(maze.starts[:config.agents]))
     conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)

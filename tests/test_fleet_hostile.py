@@ -116,11 +116,11 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
                 s_bad.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
                 sent += "coop" in key
         # Valid-looking messages on a key of one agent that claim to be another.
-        for key in (m.key_value(fleet, 0), m.key_discovery(fleet, 0)):
-            s_bad.put(key, valid)
-            s_bad.put(key, valid_disc)
-            sent += 2
         block = zenoh.CongestionControl.BLOCK  # never dropped in the sender's queue
+        for key in (m.key_value(fleet, 0), m.key_discovery(fleet, 0)):
+            s_bad.put(key, valid, congestion_control=block)
+            s_bad.put(key, valid_disc, congestion_control=block)
+            sent += 2
         s_bad.put(m.key_value(fleet, 37), valid, congestion_control=block)  # not in the fleet
         s_bad.put(m.key_value(fleet, 1), b"end", congestion_control=block)  # behind the rest
         sent += 2

@@ -91,7 +91,7 @@ class CentralConfig:
     record: Path | None = None
     """Physical executor: write annotated camera frames and ``run.gif`` into this directory."""
     view: str | None = None
-    """Grid executor: serve the live web view on ``HOST:PORT`` (loopback unless told)."""
+    """Serve the live web view on ``HOST:PORT`` (loopback unless told)."""
     view_remote: bool = False
 
     def __post_init__(self) -> None:
@@ -741,6 +741,18 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                 from central.physical.recorder import FrameRecorder
 
                 recorder = FrameRecorder(config.record)
+            live = None
+            if config.view is not None:
+                from central.view import LiveView
+
+                live = LiveView(session, config.fleet, config.view, shape=service.grid_shape,
+                                agents=config.agents, executor="physical",
+                                allow_remote=config.view_remote).start()
+                print(f"central: live view at {live.url}", flush=True)
+            from central.physical.camera_feed import CameraFeed
+
+            feed = CameraFeed(session, config.fleet,
+                              sink=None if live is None else live.state.set_camera)
             print(f"central: fleet {config.fleet!r}, physical executor, grid "
                   f"{service.grid_shape[0]}x{service.grid_shape[1]}, {config.agents} agents, "
                   f"starts {[r.start for r in service.records.values()]}, goal {ex.goal}, "
@@ -754,6 +766,8 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                     answer(service.pump(fp if busy else 0.0))
                     if recorder is not None and busy:
                         recorder.maybe_record(ex)
+                    if busy:
+                        feed.maybe_publish(ex)
                 except WorldUnavailable as exc:
                     print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
                     rc = 1
@@ -764,6 +778,9 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                     last_sweep = time.monotonic()
                     for k in node.sweep(started):
                         print(f"central: agent {k} is gone, its cell is free", flush=True)
+            feed.close()
+            if live is not None:
+                live.close()
             st = ex.stats()
             print(f"central: {st.moves} moves, {st.frames} frames, sim {st.sim_time_s:.1f} s, "
                   f"sim speed {st.sim_speed:.2f}x, {st.estops} e-stops, {st.timeouts} move "
@@ -841,7 +858,7 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--record", default=None, metavar="DIR",
                    help="physical: write annotated camera frames and run.gif into DIR")
     p.add_argument("--view", default=None, metavar="HOST:PORT",
-                   help="grid: serve the live web view, e.g. 127.0.0.1:8080")
+                   help="serve the live web view, e.g. 127.0.0.1:8080")
     p.add_argument("--view-remote", action="store_true",
                    help="allow --view on a non-loopback address")
     a = p.parse_args(argv)

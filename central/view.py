@@ -4,17 +4,19 @@ A :class:`ViewServer` serves, on the standard library's threading HTTP server, o
 (``view_page.html``: plain HTML, JavaScript and canvas, no build step, nothing from a CDN) and the
 latest :class:`ViewState` snapshot as JSON (``/state``), as Server-Sent Events (``/events``, one
 event per new version, at most ``max_push_hz``) and, when a physical executor provides one, the
-latest camera frame with its overlay (``/camera.jpg``). It binds to loopback unless told otherwise
-and answers ``GET``/``HEAD`` only.
+latest camera frame with its overlay (``/camera.jpg``; ``camera_seq`` in the state counts the
+frames, so the page fetches each new one once). It binds to loopback unless told otherwise and
+answers ``GET``/``HEAD`` only.
 
 Sources fill the state: :class:`SimSource` is an ``on_round`` callback of
 :func:`fleet.sim.run_fleet` (the in-process fleet, every table visible); :class:`ZenohSource`
-listens to a distributed fleet's progress, liveliness and central's status (what those publish:
-positions, legs, counters; no tables). The snapshot schema (JSON)::
+listens to a distributed fleet's progress, liveliness, central's status (positions, legs,
+counters) and each agent's :class:`fleet.messages.AgentView` (its tables, a few times a second).
+The snapshot schema (JSON)::
 
     {"version": int, "fleet": str, "executor": "grid"|"physical", "shape": [rows, cols],
      "goal": [r, c]|null, "obstacles_truth": [[r, c], ...]|null, "deadlocks": int,
-     "central_alive": bool, "time_s": float, "camera": bool,
+     "central_alive": bool, "time_s": float, "camera": bool, "camera_seq": int,
      "agents": [{"id": int, "alive": bool, "finished": bool, "cell": [r, c]|null, "leg": int,
                  "direction": int, "steps": int (all real steps so far), "leg_steps": int,
                  "steps_per_leg": [int, ...] (finished legs, the latest MAX_LEGS_SHOWN),
@@ -131,6 +133,7 @@ class ViewState:
         self._json: bytes | None = None
         self._json_version = -1
         self._camera: bytes | None = None
+        self._camera_seq = 0
 
     @property
     def version(self) -> int:
@@ -155,10 +158,18 @@ class ViewState:
             raise ValueError("set_camera expects JPEG bytes (starting FF D8) or None")
         with self._cond:
             self._camera = None if jpeg is None else bytes(jpeg)
+            if jpeg is not None:
+                self._camera_seq += 1
 
     def camera(self) -> bytes | None:
         with self._cond:
             return self._camera
+
+    @property
+    def camera_seq(self) -> int:
+        """Camera frames set so far (the page's cue to fetch ``/camera.jpg`` again)."""
+        with self._cond:
+            return self._camera_seq
 
     def snapshot(self) -> tuple[int, dict[str, Any]]:
         """(version, the snapshot dict as given to :meth:`update`)."""
@@ -172,7 +183,9 @@ class ViewState:
             if cached is not None and self._json_version == version:
                 return version, cached
             has_camera = self._camera is not None
-        doc = dict(snap, version=version, camera=has_camera, value_scale=VALUE_SCALE)
+            camera_seq = self._camera_seq
+        doc = dict(snap, version=version, camera=has_camera, camera_seq=camera_seq,
+                   value_scale=VALUE_SCALE)
         text = json.dumps(doc, default=_to_jsonable, separators=(",", ":"), allow_nan=True)
         if "NaN" in text or "Infinity" in text:
             text = json.dumps(_clean_floats(json.loads(text)), separators=(",", ":"))
@@ -528,13 +541,16 @@ class SimSource:
 class ZenohSource:
     """Feeds a :class:`ViewState` from a distributed fleet over an open zenoh session.
 
-    Listens to every agent's ``Progress`` (:func:`fleet.messages.key_progress`), the agents' and
+    Listens to every agent's ``Progress`` (:func:`fleet.messages.key_progress`) and tables
+    (:class:`fleet.messages.AgentView` on :func:`fleet.messages.key_view`), the agents' and
     central's liveliness tokens, and asks central's status (``query``, by default
     :func:`central.service.query_status`) every ``period_s`` from its own thread. An agent whose
     token has been gone for ``debounce_s`` is shown dead (a router restart drops and restores
     every token at once); central is shown unreachable while its status query goes unanswered
-    and recovers when it answers again. Agents publish no tables, so ``model``, ``w`` and ``E``
-    are null; steps per leg are rebuilt from the progress stream.
+    and recovers when it answers again. ``model``, ``w`` and ``E`` are null until an agent's
+    first view arrives (and keep the last one when it dies); steps per leg are rebuilt from the
+    progress stream. Callbacks only validate and store; a bad message is counted by reason
+    (``view_rejections`` in the snapshot, ``view_rejected`` their total) and dropped.
     """
 
     def __init__(self, state: ViewState, session: Any, fleet: str, *, maze: Any = None,
@@ -572,6 +588,11 @@ class ZenohSource:
         self.central_alive = False
         self.central_token = False
         self.rejected = 0
+        self.rejections = m.Rejections()
+        self.views: dict[int, Any] = {}
+        """The latest :class:`fleet.messages.AgentView` of each agent."""
+        self._view_shape: tuple[int, int] | None = None
+        self.views_stale = 0
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._t0 = time.monotonic()
@@ -589,9 +610,8 @@ class ZenohSource:
                            shape=shape, agents=n)
             if k != msg.sender:
                 raise m.Rejected("sender_mismatch")
-        except m.Rejected:
-            with self._lock:
-                self.rejected += 1
+        except m.Rejected as exc:
+            self._reject(exc.reason)
             return
         assert isinstance(msg, m.Progress)
         with self._lock:
@@ -601,6 +621,42 @@ class ZenohSource:
             if old is None or msg.seq >= old.seq:
                 self._legs_from(k, old, msg)
                 self.progress[k] = msg
+
+    def _reject(self, reason: str) -> None:
+        self.rejections.count(reason)
+        with self._lock:
+            self.rejected += 1
+
+    def on_view(self, sample: Any) -> None:
+        """An agent's tables: validated (grid, ids, values), then kept if newer."""
+        m = self._m
+        try:
+            k = m.agent_of_key(str(sample.key_expr))
+            n = self.n_agents or m.MAX_AGENTS
+            if k is None or k >= n:
+                raise m.Rejected("unknown_sender", str(sample.key_expr)[:80])
+            given = self._static["shape"]
+            shape = (int(given[0]), int(given[1])) if given else None
+            view = m.decode_view(bytes(sample.payload.to_bytes()), shape or self._view_shape,
+                                 agents=n)
+            if view.sender != k:
+                raise m.Rejected("sender_mismatch", f"key says {k}, view says {view.sender}")
+        except m.Rejected as exc:
+            self._reject(exc.reason)
+            return
+        with self._lock:
+            fixed = shape or self._view_shape
+            if fixed is None:
+                self._view_shape = view.shape  # no grid given: the first view fixes it
+            elif view.shape != fixed:  # two first views of different grids at once
+                self.rejections.count("out_of_range")
+                self.rejected += 1
+                return
+            old = self.views.get(k)
+            if old is not None and view.seq <= old.seq:
+                self.views_stale += 1  # a late or repeated delivery: not news
+                return
+            self.views[k] = view
 
     def _legs_from(self, k: int, old: Any, new: Any) -> None:
         legs = self.legs.setdefault(k, [])
@@ -683,16 +739,27 @@ class ZenohSource:
                     "deadlocks": counters.get("deadlocks", 0),
                     "model": None, "w": None, "E": None,
                 })
+                v = self.views.get(k)
+                if v is not None:  # the arrays as the learner gives them (agent_snapshot)
+                    recs[-1].update(model=v.model, w=v.w, E=v.E)
+                    if recs[-1]["cell"] is None:
+                        recs[-1]["cell"] = list(v.cell)
             static = dict(self._static)
+            if static["shape"] is None and self._view_shape is not None:
+                static["shape"] = list(self._view_shape)
             if static["shape"] is None:
                 cells = [r["cell"] for r in recs if r["cell"] is not None]
                 static["shape"] = [max((c[0] for c in cells), default=0) + 1,
                                    max((c[1] for c in cells), default=0) + 1]
+            if static["goal"] is None:  # no maze given: the goal as the agents know it
+                goals = [list(v.goal) for v in self.views.values() if v.goal != (-1, -1)]
+                static["goal"] = goals[0] if goals else None
             return {"fleet": self.fleet, "executor": self.executor, **static, "agents": recs,
                     "deadlocks": sum(r["deadlocks"] for r in recs),
                     "central_alive": self.central_alive,
                     "central_counters": dict(self.status_counters),
                     "view_rejected": self.rejected,
+                    "view_rejections": self.rejections.snapshot(),
                     "time_s": round(now - self._t0, 3)}
 
     def publish(self) -> int:
@@ -712,6 +779,7 @@ class ZenohSource:
             lv = self.session.liveliness()
             self._decls = [
                 self.session.declare_subscriber(m.key_progress(f), self.on_progress),
+                self.session.declare_subscriber(m.key_view(f), self.on_view),
                 lv.declare_subscriber(m.key_alive_agent(f), self.on_agent_alive, history=True),
                 lv.declare_subscriber(m.key_alive_central(f), self.on_central_alive,
                                       history=True),
@@ -737,13 +805,14 @@ class LiveView:
     frames (:meth:`ViewState.set_camera`) from a physical executor."""
 
     def __init__(self, session: Any, fleet: str, address: str, *, maze: Any = None,
-                 agents: int | None = None, executor: str = "grid",
-                 allow_remote: bool = False, period_s: float = 0.5) -> None:
+                 shape: tuple[int, int] | None = None, agents: int | None = None,
+                 executor: str = "grid", allow_remote: bool = False,
+                 period_s: float = 0.5) -> None:
         host, port = parse_address(address)
         self.state = ViewState()
         self.server = ViewServer(self.state, host, port, allow_remote=allow_remote)
-        self.source = ZenohSource(self.state, session, fleet, maze=maze, agents=agents,
-                                  executor=executor, period_s=period_s)
+        self.source = ZenohSource(self.state, session, fleet, maze=maze, shape=shape,
+                                  agents=agents, executor=executor, period_s=period_s)
 
     def start(self) -> LiveView:
         self.server.start()

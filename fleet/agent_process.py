@@ -89,6 +89,9 @@ class AgentConfig:
     backoff_min_s: float = 0.001
     backoff_max_s: float = 0.2
     progress_period_s: float = 0.25
+    view_period_s: float = 0.5
+    """Seconds between publications of the tables for the live view (and one at every leg
+    end and at the finish); 0: at leg ends and the finish only."""
     lease_ms: int = 2000
 
     def __post_init__(self) -> None:
@@ -219,6 +222,9 @@ class AgentNode:
         ]
         self._token = session.liveliness().declare_token(m.key_alive_agent(self.fleet, self.id))
         self._last_progress = 0.0
+        self._last_view = -1e9
+        self.view_seq = time.time_ns() // 1000  # increasing, also across restarts
+        self._view_off = False
         self._since_ckpt = 0
 
     # -- network callbacks (no zenoh calls, no tables: just queue) ------------------------------
@@ -338,6 +344,7 @@ class AgentNode:
                     self.counters["paused"] += 1
                     self._learn_alone()
                     self.publish_progress()
+                    self.publish_view()
                 continue
             if self.step_link.drop():
                 self.counters["step_replies_lost"] += 1  # central did it; the retry replays
@@ -453,6 +460,40 @@ class AgentNode:
         except Exception:
             pass  # progress is telemetry: never worth stopping for
 
+    def publish_view(self, force: bool = False) -> None:
+        """Publish the agent's world model, policy and evaluation for the live view.
+
+        Every ``view_period_s`` (and whenever ``force``d: leg ends, the finish). Telemetry: put
+        with congestion control DROP at low priority, and a failed put never stops the agent.
+        A grid beyond :data:`fleet.messages.MAX_VIEW_CELLS` publishes no tables at all.
+        """
+        a = self.learner
+        if a is None or self._view_off:
+            return
+        now = time.monotonic()
+        period = self.config.view_period_s
+        if not force and (period <= 0 or now - self._last_view < period):
+            return
+        self._last_view = now
+        direction = min(int(a.direction), 1)
+        goal = a.goal_cell
+        self.view_seq += 1
+        try:
+            data = m.encode_view(m.AgentView(
+                self.id, self.view_seq, a.legs_done, direction, a.position,
+                goal if goal is not None else (-1, -1), a.world_model(), a.policy(),
+                a.evaluation()[direction]))
+        except ValueError:
+            self._view_off = True  # too large a grid for the view: it shows no tables
+            return
+        z = self._zenoh
+        try:
+            self.session.put(m.key_view(self.fleet, self.id), data,
+                             congestion_control=z.CongestionControl.DROP,
+                             priority=z.Priority.DATA_LOW)
+        except Exception:
+            pass  # telemetry: never worth stopping for
+
     def leave(self) -> bool:
         """Tell central this agent is off the floor (retried a few times)."""
         payload = m.encode(m.Leave(self.id, self.seq))
@@ -498,6 +539,7 @@ class AgentNode:
                 if a.legs_done > legs_before:
                     self.checkpoint()
                     self.publish_progress(force=True)
+                    self.publish_view(force=True)
             if self.inbox:
                 self.drain_inbox()
             if a.legs_done >= cfg.trials:
@@ -509,11 +551,13 @@ class AgentNode:
             if cfg.checkpoint_every and self._since_ckpt >= cfg.checkpoint_every:
                 self.checkpoint()
             self.publish_progress()
+            self.publish_view()
         done = a.legs_done >= cfg.trials or unfinished
         self.checkpoint()
         if done:
             self.leave()
         self.publish_progress(force=True, finished=done)
+        self.publish_view(force=True)
         self.write_result(unfinished)
         if unfinished:
             return EXIT_UNFINISHED

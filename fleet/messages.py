@@ -642,6 +642,139 @@ def decode_world_info(data: bytes | bytearray) -> dict[str, Any]:
     return out
 
 
+# -- the live view's wire format (issue 5) -----------------------------------------------------
+#
+# Telemetry for people, never read by an agent or by central: each agent's tables for the page
+# (world model, policy, evaluation) and central's annotated camera picture. Same ``v`` / ``t`` /
+# ``q`` header, own size limits; a bad one is counted by the view and dropped.
+
+#: Largest agent-view message accepted (a 64x64 grid's tables fit: 11 bytes a cell).
+MAX_VIEW_BYTES = 64 << 10
+#: Most cells (``rows * cols``) an agent view may carry; a larger grid publishes no tables.
+MAX_VIEW_CELLS = 64 * 64
+#: Bound on every policy preference and evaluation in a view (float16 holds up to 65504).
+MAX_VIEW_VALUE = 60000.0
+#: Largest annotated camera picture accepted (JPEG with its header).
+MAX_VIEW_CAMERA_BYTES = 1 << 20
+
+
+@dataclass(frozen=True, eq=False)
+class AgentView:
+    """agent -> live view: what the page draws of one agent (SPEC §9).
+
+    ``model`` is ``uint8 [rows, cols]`` (0 unknown, 1 free, 2 obstacle), ``w`` the policy
+    ``float32 [rows, cols, 4]`` (LEFT, RIGHT, UP, DOWN) and ``E`` the evaluation ``float32
+    [rows, cols]`` of the leg the agent is on; on the wire the floats are float16 (the page
+    draws, it does not learn). ``goal`` is ``(-1, -1)`` while the agent does not know it.
+    """
+
+    sender: int
+    seq: int
+    legs_done: int
+    direction: int
+    cell: tuple[int, int]
+    goal: tuple[int, int]
+    model: Any
+    w: Any
+    E: Any
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.model.shape[0]), int(self.model.shape[1]))
+
+
+def _f16(a: Any) -> bytes:
+    import numpy as np
+
+    x = np.nan_to_num(np.asarray(a, dtype=np.float64), nan=0.0, posinf=MAX_VIEW_VALUE,
+                      neginf=-MAX_VIEW_VALUE)
+    return bytes(np.clip(x, -MAX_VIEW_VALUE, MAX_VIEW_VALUE).astype("<f2").tobytes())
+
+
+def encode_view(view: AgentView) -> bytes:
+    """msgpack bytes of ``view``; ValueError when the grid is beyond :data:`MAX_VIEW_CELLS`."""
+    import numpy as np
+
+    rows, cols = view.shape
+    if rows * cols > MAX_VIEW_CELLS:
+        raise ValueError(f"a {rows}x{cols} grid is beyond the view's {MAX_VIEW_CELLS} cells")
+    model = np.asarray(view.model)
+    w = np.asarray(view.w)
+    e = np.asarray(view.E)
+    if w.shape != (rows, cols, 4) or e.shape != (rows, cols):
+        raise ValueError(f"view tables of shapes {model.shape}, {w.shape}, {e.shape} disagree")
+    return _pack({"t": "view", "s": int(view.sender), "q": int(view.seq), "rows": rows,
+                  "cols": cols, "leg": int(view.legs_done), "dir": int(view.direction),
+                  "cell": [int(x) for x in view.cell], "goal": [int(x) for x in view.goal],
+                  "model": np.clip(model, 0, 255).astype(np.uint8).tobytes(),
+                  "w": _f16(w), "E": _f16(e)})
+
+
+def _f16_table(d: Mapping[str, Any], k: str, shape: tuple[int, ...]) -> Any:
+    import numpy as np
+
+    raw = d.get(k)
+    n = 1
+    for x in shape:
+        n *= x
+    if not isinstance(raw, bytes) or len(raw) != 2 * n:
+        raise Rejected("bad_field", f"{k!r} does not hold {n} float16 values")
+    a = np.frombuffer(raw, dtype="<f2").astype(np.float32).reshape(shape)
+    if not np.isfinite(a).all():
+        raise Rejected("non_finite", k)
+    if np.abs(a).max(initial=0.0) > MAX_VIEW_VALUE:
+        raise Rejected("out_of_range", f"{k!r} beyond +-{MAX_VIEW_VALUE}")
+    return a
+
+
+def decode_view(data: bytes | bytearray, shape: tuple[int, int] | None = None,
+                agents: int = MAX_AGENTS) -> AgentView:
+    """Validate and decode an :class:`AgentView`; ``shape`` is the grid it must have."""
+    import numpy as np
+
+    d = _unpack_map(data, MAX_VIEW_BYTES)
+    _tag(d, "view")
+    sender = _int(d, "s", 0, agents - 1)
+    seq = _int(d, "q", 0, MAX_SEQ)
+    rows = _int(d, "rows", 1, MAX_SIDE)
+    cols = _int(d, "cols", 1, MAX_SIDE)
+    if rows * cols > MAX_VIEW_CELLS:
+        raise Rejected("too_large", f"{rows}x{cols} cells > {MAX_VIEW_CELLS}")
+    if shape is not None and (rows, cols) != tuple(shape):
+        raise Rejected("out_of_range", f"a {rows}x{cols} view where {list(shape)} expected")
+    grid = (rows, cols)
+    legs_done = _int(d, "leg", 0, MAX_SEQ)
+    direction = _int(d, "dir", 0, 1)
+    cell = _cell(d, "cell", grid)
+    goal = _cell(d, "goal", grid, allow_none=True)
+    raw = d.get("model")
+    if not isinstance(raw, bytes) or len(raw) != rows * cols:
+        raise Rejected("bad_field", f"'model' does not hold {rows * cols} cells")
+    model = np.frombuffer(raw, dtype=np.uint8).reshape(grid).copy()
+    if int(model.max(initial=0)) > 2:
+        raise Rejected("out_of_range", "'model' cells must be 0, 1 or 2")
+    w = _f16_table(d, "w", (rows, cols, 4))
+    e = _f16_table(d, "E", grid)
+    return AgentView(sender, seq, legs_done, direction, cell, goal, model, w, e)
+
+
+def encode_view_camera(seq: int, t_s: float, jpeg: bytes) -> bytes:
+    """central -> live view: a JPEG of the camera with grid and tracked poses drawn on it."""
+    return _pack({"t": "vcam", "q": int(seq), "time": float(t_s), "jpeg": bytes(jpeg)})
+
+
+def decode_view_camera(data: bytes | bytearray) -> tuple[int, float, bytes]:
+    """``(seq, t_s, jpeg)`` of an annotated camera picture."""
+    d = _unpack_map(data, MAX_VIEW_CAMERA_BYTES)
+    _tag(d, "vcam")
+    seq = _int(d, "q", 0, MAX_SEQ)
+    t = _float(d, "time", 1e9)
+    jpeg = d.get("jpeg")
+    if not isinstance(jpeg, bytes) or len(jpeg) < 4 or jpeg[:2] != b"\xff\xd8":
+        raise Rejected("bad_field", "'jpeg' is not a JPEG image")
+    return seq, t, jpeg
+
+
 def as_dict(msg: Message) -> dict[str, Any]:
     return asdict(msg)
 
@@ -744,11 +877,21 @@ def key_alive_world(fleet: str) -> str:
     return f"{_root(fleet)}/alive/world"
 
 
+def key_view(fleet: str, agent: int | None = None) -> str:
+    """An agent's tables for the live view (:class:`AgentView`, telemetry)."""
+    return f"{_root(fleet)}/view/agent/{_agent_seg(agent)}"
+
+
+def key_view_camera(fleet: str) -> str:
+    """Central's annotated camera picture for the live view (physical executor)."""
+    return f"{_root(fleet)}/view/camera"
+
+
 def all_keys(fleet: str, agent: int) -> list[str]:
     """One concrete key of every kind (hostile-input tests publish and query on all of them)."""
     return [key_step(fleet, agent), key_hello(fleet, agent), key_leave(fleet, agent),
             key_status(fleet), key_discovery(fleet, agent), key_value(fleet, agent),
-            key_progress(fleet, agent)]
+            key_progress(fleet, agent), key_view(fleet, agent), key_view_camera(fleet)]
 
 
 def agent_of_key(key: str) -> int | None:
@@ -772,5 +915,7 @@ __all__ = [
     "decode_world_step", "encode_frame", "encode_poses", "encode_wheels", "encode_world_info",
     "encode_world_state", "encode_world_step", "key_alive_world", "key_estop",
     "key_world_frames", "key_world_info", "key_world_poses", "key_world_step",
-    "key_world_wheels",
+    "key_world_wheels", "AgentView", "MAX_VIEW_BYTES", "MAX_VIEW_CAMERA_BYTES", "MAX_VIEW_CELLS",
+    "decode_view", "decode_view_camera", "encode_view", "encode_view_camera", "key_view",
+    "key_view_camera",
 ]

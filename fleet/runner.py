@@ -174,25 +174,19 @@ class Fleet:
         self._decls.append(self.session.liveliness().declare_subscriber(
             m.key_alive_central(c.fleet), self._on_central, history=True))
 
-    def stream_camera(self, live: Any, max_hz: float = 2.0) -> None:
-        """Show the world's camera frames in the live view (at most ``max_hz``, as JPEG)."""
-        from central.view import jpeg_from_rgb
+    def stream_camera(self, live: Any) -> None:
+        """Show central's annotated camera picture (grid and tracked poses drawn on it, at most
+        about 2 Hz: :mod:`central.physical.camera_feed`) in the live view."""
 
-        last = [0.0]
-
-        def on_frame(sample: Any) -> None:
-            now = time.monotonic()
-            if now - last[0] < 1.0 / max_hz:
-                return
-            last[0] = now
+        def on_picture(sample: Any) -> None:  # decode and store only: no zenoh calls here
             try:
-                _, _, image = m.decode_frame(bytes(sample.payload.to_bytes()))
-                live.state.set_camera(jpeg_from_rgb(image))
+                _, _, jpeg = m.decode_view_camera(bytes(sample.payload.to_bytes()))
+                live.state.set_camera(jpeg)
             except (m.Rejected, ValueError):
                 self.rejections.count("camera_frame")
 
         self._decls.append(self.session.declare_subscriber(
-            m.key_world_frames(self.config.fleet), on_frame))
+            m.key_view_camera(self.config.fleet), on_picture))
 
     def _on_progress(self, sample: Any) -> None:
         try:

@@ -168,6 +168,97 @@ def test_central_survives_hostile_queries(router: str) -> None:
         node.close()
 
 
+def _view(k: int, seq: int, shape: tuple[int, int], fill: float = 1.0, **raw: Any) -> bytes:
+    rows, cols = shape
+    model = np.ones(shape, np.uint8)
+    model[0, 0] = 2
+    v = m.AgentView(k, seq, 0, 0, (1, 1), (-1, -1), model,
+                    np.full((rows, cols, 4), fill, np.float32), np.full(shape, 0.5, np.float32))
+    data = m.encode_view(v)
+    if not raw:
+        return data
+    d = msgpack.unpackb(data, raw=False)
+    d.update(raw)
+    return msgpack.packb(d, use_bin_type=True)
+
+
+def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> None:
+    """The view's keys (agents' tables, central's camera picture) under hostile input: every bad
+    message is counted by reason and dropped, the tables shown never change."""
+    from central.view import LiveView, jpeg_from_rgb
+
+    maze = load_maze(MAZE)
+    shape = maze.shape
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=1, out=tmp_path / "out", progress=False,
+                           fleet=f"h{uuid.uuid4().hex[:8]}")
+    fleet = runner.Fleet(cfg)
+    fleet.open()  # the runner's router session, no processes
+    live = LiveView(fleet.session, cfg.fleet, "127.0.0.1:0", maze=maze, agents=2).start()
+    fleet.stream_camera(live)
+    src = live.source
+    block = zenoh.CongestionControl.BLOCK
+    try:
+        with zenoh.open(client_config([fleet.endpoint])) as s_bad:
+            good = _view(0, 100, shape, fill=1.0)
+
+            def probe() -> bool:  # until the router routes to the view's subscribers
+                s_bad.put(m.key_view(cfg.fleet, 0), good)
+                return 0 in src.views
+            wait_for(probe, 30, "the view's subscription to reach the router")
+            before = src.views[0]
+            rng = np.random.default_rng(7)
+            bad = hostile_payloads(shape, victim=0, impostor=1, rng=rng)
+            bad += [b"\x00" * (m.MAX_VIEW_BYTES + 1),
+                    _view(1, 200, shape, fill=-5.0),  # agent 1's view on agent 0's key
+                    _view(0, 201, (shape[0] + 1, shape[1])),  # another grid
+                    _view(0, 202, shape, cell=[shape[0], 0]),  # off the grid
+                    _view(0, 203, shape, goal=[0, shape[1]]),
+                    _view(0, 204, shape, model=b"\x07" * (shape[0] * shape[1])),
+                    _view(0, 205, shape, w=np.full(shape[0] * shape[1] * 4, np.nan,
+                                                   "<f2").tobytes()),
+                    _view(0, 206, shape, E=np.full(shape[0] * shape[1], -np.inf,
+                                                   "<f2").tobytes()),
+                    _view(0, 207, shape, E=b"\x00\x3c" * 3),  # too few values
+                    _view(0, 208, shape, rows=100, cols=100),
+                    _view(0, 209, shape, s=37), _view(0, 210, shape, v=2),
+                    _view(0, 211, shape, t="vcam"),
+                    m.encode_view_camera(1, 0.0, b"\xff\xd8\xff\xe0jpeg")]  # wrong key
+            for p in bad:
+                s_bad.put(m.key_view(cfg.fleet, 0), p, congestion_control=block)
+            s_bad.put(m.key_view(cfg.fleet, 37), _view(1, 300, shape), congestion_control=block)
+            s_bad.put(m.key_view(cfg.fleet, 1), _view(1, 301, shape, fill=2.0),
+                      congestion_control=block)  # behind the rest: a valid view of agent 1
+            n_bad = len(bad) + 1
+            wait_for(lambda: 1 in src.views, 60, "the hostile views to arrive")
+            assert src.views[0].seq == before.seq == 100  # (the probe may arrive twice: stale)
+            assert src.rejected == n_bad, (src.rejected, n_bad, src.rejections.snapshot())
+            counts = src.rejections.snapshot()
+            for reason in ("malformed", "too_large", "version", "off_grid", "non_finite",
+                           "sender_mismatch", "unknown_sender", "wrong_type", "out_of_range",
+                           "bad_field", "not_a_map"):
+                assert counts.get(reason, 0) > 0, (reason, counts)
+            doc = src.snapshot()
+            assert np.array_equal(doc["agents"][0]["model"], before.model)
+            assert float(doc["agents"][0]["w"].max()) == 1.0
+            assert float(doc["agents"][1]["w"].max()) == 2.0
+            # Central's camera picture: garbage counted by the runner, never shown.
+            cam_bad = bad[:12] + [m.encode_view_camera(1, 0.0, b"GIF89a..."),
+                                  m.encode_view_camera(2, float("nan"), b"\xff\xd8\xff"),
+                                  m.encode_frame(1, 0.0, np.zeros((20, 20, 3), np.uint8)),
+                                  good]
+            for p in cam_bad:
+                s_bad.put(m.key_view_camera(cfg.fleet), p, congestion_control=block)
+            jpeg = jpeg_from_rgb(np.zeros((30, 40, 3), np.uint8))
+            s_bad.put(m.key_view_camera(cfg.fleet), m.encode_view_camera(3, 1.0, jpeg),
+                      congestion_control=block)
+            wait_for(lambda: live.state.camera() is not None, 60, "the valid picture")
+            assert live.state.camera() == jpeg and live.state.camera_seq == 1
+            assert fleet.rejections.snapshot().get("camera_frame") == len(cam_bad)
+    finally:
+        live.close()
+        fleet.close()
+
+
 def test_fleet_finishes_while_flooded(tmp_path: Path) -> None:
     cfg = runner.RunConfig(maze=MAZE, agents=2, trials=2, out=tmp_path / "out", seed=8,
                            progress=False, fleet=f"h{uuid.uuid4().hex[:8]}")

@@ -135,3 +135,113 @@ def test_bad_fleet_names(fleet: str) -> None:
 def test_bad_agent_id_in_key() -> None:
     with pytest.raises(ValueError, match="agent id"):
         m.key_value("f", -1)
+
+
+# -- the live view's messages (issue 5) ------------------------------------------------------
+
+def _view(rows: int = 5, cols: int = 4, sender: int = 1, seq: int = 9) -> m.AgentView:
+    rng = np.random.default_rng(5)
+    model = rng.integers(0, 3, (rows, cols)).astype(np.uint8)
+    w = rng.normal(size=(rows, cols, 4)).astype(np.float32) * 3
+    e = rng.random((rows, cols)).astype(np.float32)
+    return m.AgentView(sender, seq, 3, 1, (2, 1), (4, 3), model, w, e)
+
+
+def test_agent_view_round_trip_and_size() -> None:
+    v = _view()
+    out = m.decode_view(m.encode_view(v), SHAPE, agents=2)
+    assert (out.sender, out.seq, out.legs_done, out.direction, out.cell, out.goal) == (
+        1, 9, 3, 1, (2, 1), (4, 3))
+    assert np.array_equal(out.model, v.model) and out.model.dtype == np.uint8
+    assert out.w.shape == (5, 4, 4) and out.w.dtype == np.float32
+    assert np.allclose(out.w, v.w, atol=0.01) and np.allclose(out.E, v.E, atol=0.001)
+    # A 40x40 maze fits comfortably; the grid limit is checked on both sides.
+    big = m.encode_view(_view(40, 40))
+    assert len(big) < m.MAX_VIEW_BYTES / 2
+    assert m.decode_view(big, (40, 40)).shape == (40, 40)
+    with pytest.raises(ValueError, match="cells"):
+        m.encode_view(_view(100, 100))
+    # Non-finite or huge floats are clipped by the sender, never sent as such.
+    w = v.w.copy()
+    w[0, 0, 0], w[0, 0, 1] = math.nan, 1e30
+    out = m.decode_view(m.encode_view(m.AgentView(1, 1, 0, 0, (0, 0), (-1, -1), v.model, w,
+                                                  v.E)), SHAPE, agents=2)
+    assert np.isfinite(out.w).all() and out.goal == (-1, -1)
+
+
+def _raw_view(**fields: object) -> bytes:
+    d = msgpack.unpackb(m.encode_view(_view()), raw=False)
+    d.update(fields)
+    return msgpack.packb({k: v for k, v in d.items() if v is not ...}, use_bin_type=True)
+
+
+BAD_VIEWS = {
+    "random_bytes": (bytes(np.random.default_rng(0).integers(0, 256, 64, dtype=np.uint8)),
+                     {"malformed", "not_a_map", "version"}),
+    "truncated": (m.encode_view(_view())[:-7], {"malformed"}),
+    "oversized": (b"\x00" * (m.MAX_VIEW_BYTES + 1), {"too_large"}),
+    "wrong_version": (_raw_view(v=2), {"version"}),
+    "a_value_message": (m.encode(GOOD[9]), {"wrong_type"}),
+    "other_grid": (m.encode_view(_view(6, 4)), {"out_of_range"}),
+    "too_many_cells": (_raw_view(rows=100, cols=100), {"too_large"}),
+    "sender_out_of_fleet": (_raw_view(s=5), {"out_of_range"}),
+    "central_as_sender": (_raw_view(s=m.CENTRAL_ID), {"out_of_range"}),
+    "off_grid_cell": (_raw_view(cell=[5, 0]), {"off_grid"}),
+    "off_grid_goal": (_raw_view(goal=[0, 4]), {"off_grid"}),
+    "bad_direction": (_raw_view(dir=2), {"out_of_range"}),
+    "model_too_short": (_raw_view(model=b"\x00" * 19), {"bad_field"}),
+    "model_as_list": (_raw_view(model=[0] * 20), {"bad_field"}),
+    "model_value": (_raw_view(model=b"\x03" * 20), {"out_of_range"}),
+    "w_too_long": (_raw_view(w=b"\x00" * 162), {"bad_field"}),
+    "w_nan": (_raw_view(w=np.full(80, np.nan, "<f2").tobytes()), {"non_finite"}),
+    "E_inf": (_raw_view(E=np.full(20, np.inf, "<f2").tobytes()), {"non_finite"}),
+    "E_huge": (_raw_view(E=np.full(20, 65000.0, "<f2").tobytes()), {"out_of_range"}),
+    "missing_E": (_raw_view(E=...), {"bad_field"}),
+    "missing_leg": (_raw_view(leg=...), {"bad_field"}),
+}
+
+
+@pytest.mark.parametrize("name", list(BAD_VIEWS))
+def test_bad_agent_views_are_named(name: str) -> None:
+    data, reasons = BAD_VIEWS[name]
+    with pytest.raises(m.Rejected) as info:
+        m.decode_view(data, SHAPE, agents=2)
+    assert info.value.reason in reasons
+    assert info.value.reason in m.REASONS
+
+
+def test_fuzzed_agent_views_never_raise_anything_but_rejected() -> None:
+    rng = np.random.default_rng(2)
+    seed = m.encode_view(_view())
+    for _ in range(1500):
+        data = bytearray(seed)
+        for _ in range(int(rng.integers(1, 4))):
+            data[int(rng.integers(0, len(data)))] = int(rng.integers(0, 256))
+        try:
+            v = m.decode_view(bytes(data), SHAPE, agents=2)
+        except m.Rejected:
+            continue
+        assert np.isfinite(v.w).all() and np.isfinite(v.E).all() and v.model.max() <= 2
+
+
+def test_view_camera_round_trip_and_rejections() -> None:
+    jpeg = b"\xff\xd8\xff\xe0" + b"x" * 100
+    assert m.decode_view_camera(m.encode_view_camera(7, 1.5, jpeg)) == (7, 1.5, jpeg)
+    for data, reason in [(m.encode_view_camera(1, 0.0, b"PNG....."), "bad_field"),
+                         (m.encode_view_camera(1, math.nan, jpeg), "non_finite"),
+                         (b"\x00" * (m.MAX_VIEW_CAMERA_BYTES + 1), "too_large"),
+                         (m.encode_frame(1, 0.0, np.zeros((20, 20, 3), np.uint8)),
+                          "wrong_type"),
+                         (msgpack.packb([1, 2]), "not_a_map")]:
+        with pytest.raises(m.Rejected) as info:
+            m.decode_view_camera(data)
+        assert info.value.reason == reason
+
+
+def test_view_keys() -> None:
+    assert m.key_view("f", 3) == "dynafleet/f/view/agent/3"
+    assert m.key_view("f") == "dynafleet/f/view/agent/*"
+    assert m.key_view_camera("f") == "dynafleet/f/view/camera"
+    assert m.agent_of_key(m.key_view("f", 3)) == 3
+    assert m.agent_of_key(m.key_view_camera("f")) is None
+    assert {m.key_view("f", 1), m.key_view_camera("f")} <= set(m.all_keys("f", 1))

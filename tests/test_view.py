@@ -1,31 +1,24 @@
 """The live view (issue 5): state, server, sources, and the page in headless Chromium.
 
-The browser tests drive Debian's ``chromium`` over its DevTools protocol on a pipe
-(``--remote-debugging-pipe``: NUL-terminated JSON on file descriptors 3 and 4), so they need
-nothing beyond the standard library. Without ``chromium`` on PATH they are skipped, unless
-``DYNAFLEET_REQUIRE_BROWSER=1`` (then they fail).
+The browser tests use the ``browser`` fixture of ``tests/conftest.py`` (Debian's ``chromium``
+over its DevTools protocol; skipped without it unless ``DYNAFLEET_REQUIRE_BROWSER=1``).
 """
 
 from __future__ import annotations
 
-import base64
-import fcntl
 import http.client
 import json
-import os
-import shutil
-import subprocess
-import tempfile
 import threading
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from conftest import Browser, wait_until
 
 from central.view import (
     LiveView,
@@ -45,17 +38,6 @@ from fleet.sim import run_fleet
 REPO = Path(__file__).resolve().parents[1]
 MAZE = REPO / "mazes" / "two_robot.maze"
 TIMEOUT_S = 30.0
-
-
-def wait_until(pred: Callable[[], Any], timeout_s: float = TIMEOUT_S, what: str = "") -> Any:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what or pred}")
-        time.sleep(0.02)
 
 
 def get(url: str, host: str | None = None) -> tuple[int, bytes, str]:
@@ -218,7 +200,11 @@ def test_camera_endpoint(served: tuple[ViewState, ViewServer]) -> None:
     state.set_camera(jpeg)
     state.update(snapshot([]))
     assert get(server.url + "camera.jpg") == (200, jpeg, "image/jpeg")
-    assert json.loads(get(server.url + "state")[1])["camera"] is True
+    doc = json.loads(get(server.url + "state")[1])
+    assert doc["camera"] is True and doc["camera_seq"] == state.camera_seq == 1
+    state.set_camera(jpeg)
+    state.update(snapshot([]))
+    assert json.loads(get(server.url + "state")[1])["camera_seq"] == 2
 
 
 def _read_event(resp: http.client.HTTPResponse) -> dict[str, Any]:
@@ -337,6 +323,68 @@ def test_zenoh_source_debounces_a_router_restart() -> None:
     assert src.snapshot()["agents"][0]["alive"] is True  # not dead yet: maybe a router restart
 
 
+def view_msg(k: int, seq: int, shape: tuple[int, int] = (8, 10), cell: tuple[int, int] = (0, 0),
+             goal: tuple[int, int] = (-1, -1), fill: float = 0.5) -> bytes:
+    rows, cols = shape
+    model = np.zeros(shape, np.uint8)
+    model[0, :] = 1
+    model[1, 1] = 2
+    w = np.zeros((rows, cols, 4), np.float32)
+    w[0, :, 1] = fill  # RIGHT along the top row
+    e = np.zeros(shape, np.float32)
+    e[0, :] = np.linspace(0.1, 1.0, cols)
+    return m.encode_view(m.AgentView(k, seq, 1, 1, cell, goal, model, w, e))
+
+
+def test_zenoh_source_shows_the_agents_tables() -> None:
+    """AgentView messages become ``model``/``w``/``E`` of the agent_snapshot shape; bad ones are
+    counted by reason and never replace a table."""
+    state = ViewState()
+    src = ZenohSource(state, None, "f3", maze=load_maze(MAZE), agents=2, query=lambda: None)
+    src.on_progress(FakeSample(m.key_progress("f3", 0), progress(0, 1, 2, 9, 10)))
+    src.on_view(FakeSample(m.key_view("f3", 0), view_msg(0, 5)))
+    bad = [
+        (m.key_view("f3", 0), b"\x93garbage"),  # malformed
+        (m.key_view("f3", 0), view_msg(1, 6)),  # agent 1's view on agent 0's key
+        (m.key_view("f3", 0), view_msg(0, 7, shape=(4, 4))),  # another grid
+        (m.key_view("f3", 0), view_msg(0, 8, cell=(0, 9), goal=(9, 9))),  # goal off the grid
+        (m.key_view("f3", 5), view_msg(5, 9)),  # not in the fleet
+        (m.key_view("f3", 0), view_msg(0, 10)[: 200]),  # truncated
+        (m.key_view("f3", 0), b"\x00" * (m.MAX_VIEW_BYTES + 1)),
+    ]
+    for key, data in bad:
+        src.on_view(FakeSample(key, data))
+    src.on_view(FakeSample(m.key_view("f3", 0), view_msg(0, 4, fill=9.0)))  # older: not news
+    src.poll_once()
+    doc = json.loads(state.state_json()[1])
+    a0, a1 = doc["agents"]
+    assert np.array(a0["model"]).shape == (8, 10) and a0["model"][1][1] == 2
+    assert np.array(a0["w"]).shape == (8, 10, 4) and a0["w"][0][3] == [0, 500, 0, 0]
+    assert np.array(a0["E"]).shape == (8, 10) and a0["E"][0][-1] == 1000
+    assert a1["model"] is None and a1["w"] is None and a1["E"] is None
+    assert doc["view_rejected"] == len(bad) and src.views_stale == 1
+    assert set(doc["view_rejections"]) == {"malformed", "sender_mismatch", "out_of_range",
+                                           "off_grid", "unknown_sender", "too_large"}
+    # The same fields and shapes as the in-process source's record.
+    maze = load_maze(MAZE)
+    sim = SimSource(ViewState(), maze, legs=1, period_s=0.0)
+    run_fleet(maze, 1, PRESETS["default"], 1, seed=0, on_round=sim)
+    sim_doc = json.loads(sim.state.state_json()[1])["agents"][0]
+    assert set(sim_doc) <= set(a0)
+    for k in ("model", "w", "E"):
+        assert np.array(sim_doc[k]).shape == np.array(a0[k]).shape
+
+
+def test_zenoh_source_without_a_maze_takes_grid_and_goal_from_views() -> None:
+    src = ZenohSource(ViewState(), None, "f4", agents=1, query=lambda: None)
+    src.on_view(FakeSample(m.key_view("f4", 0), view_msg(0, 1, shape=(3, 5), goal=(2, 4))))
+    src.on_view(FakeSample(m.key_view("f4", 0), view_msg(0, 2, shape=(4, 4))))  # rejected
+    snap = src.snapshot()
+    assert snap["shape"] == [3, 5] and snap["goal"] == [2, 4]
+    assert snap["agents"][0]["cell"] == [0, 0] and snap["agents"][0]["model"].shape == (3, 5)
+    assert snap["view_rejected"] == 1
+
+
 def test_zenoh_source_over_a_real_session() -> None:
     """Progress, liveliness and central's status over zenoh on loopback."""
     zenoh = pytest.importorskip("zenoh")
@@ -359,12 +407,15 @@ def test_zenoh_source_over_a_real_session() -> None:
 
             def doc() -> dict[str, Any]:
                 agent_s.put(m.key_progress(fleet, 0), progress(0, 1, 2, 9, time.time_ns()))
+                agent_s.put(m.key_view(fleet, 0), view_msg(0, time.time_ns() // 1000))
                 status, body, _ = get(live.url + "state")
                 assert status == 200
                 return dict(json.loads(body))
 
             wait_until(lambda: doc()["central_alive"] and doc()["agents"][0]["steps"] == 9
                        and all(a["alive"] for a in doc()["agents"]), what="a live fleet")
+            wait_until(lambda: doc()["agents"][0]["model"] is not None, what="agent 0's tables")
+            assert doc()["agents"][0]["model"][1][1] == 2 and doc()["agents"][1]["w"] is None
             tokens[1].undeclare()
             wait_until(lambda: not doc()["agents"][1]["alive"], what="agent 1 shown dead")
             node.close()
@@ -381,188 +432,142 @@ def test_zenoh_source_over_a_real_session() -> None:
             central_s.close()
 
 
-# -- (b) the page in headless Chromium ------------------------------------------------------
+def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
+    """An agent process's AgentView over real zenoh: what the view then shows is the learner's
+    model, policy and evaluation; rate-limited; a grid too large, or a closed session, never
+    stops the agent."""
+    zenoh = pytest.importorskip("zenoh")
+    from fleet.agent_process import AgentConfig, AgentNode
+    from fleet.learner import DiscoveryKind, agent_rng, make_agent
+    from fleet.transport import client_config, free_port, router_config, tcp_endpoint
 
-def chromium_path() -> str:
-    path = shutil.which("chromium") or shutil.which("chromium-browser")
-    if path is None:
-        if os.environ.get("DYNAFLEET_REQUIRE_BROWSER") == "1":
-            pytest.fail("chromium is not installed but DYNAFLEET_REQUIRE_BROWSER=1 "
-                        "(apt-get install -y chromium)")
-        pytest.skip("chromium is not installed (apt-get install -y chromium); "
-                    "set DYNAFLEET_REQUIRE_BROWSER=1 to make this a failure")
-    return path
-
-
-def _high_fd(fd: int) -> int:
-    high = fcntl.fcntl(fd, fcntl.F_DUPFD, 10)
-    os.close(fd)
-    return high
-
-
-class Browser:
-    """Headless Chromium driven over the DevTools protocol on a pipe (stdlib only)."""
-
-    def __init__(self, exe: str, profile: str) -> None:
-        to_child_r, self._to_child = os.pipe()
-        self._from_child, from_child_w = os.pipe()
-        # Out of the way of 3 and 4, or the shell's redirections below would clobber them.
-        to_child_r, from_child_w = (_high_fd(to_child_r), _high_fd(from_child_w))
-        args = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                "--disable-background-networking", "--disable-component-update",
-                "--disable-sync", "--no-first-run", "--no-default-browser-check",
-                "--disable-extensions", "--mute-audio", "--hide-scrollbars",
-                "--window-size=1280,900", f"--user-data-dir={profile}",
-                "--remote-debugging-pipe", "about:blank"]
-        # Chromium reads commands on fd 3 and writes on fd 4; bash puts our pipes there (dash
-        # cannot name descriptors above 9).
-        cmd = ["bash", "-c", f'exec "$@" 3<&{to_child_r} 4>&{from_child_w}', "bash", *args]
-        self.proc = subprocess.Popen(cmd, pass_fds=(to_child_r, from_child_w),
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        os.close(to_child_r)
-        os.close(from_child_w)
-        self._id = 0
-        self._cond = threading.Condition()
-        self._replies: dict[int, dict[str, Any]] = {}
-        self.events: list[dict[str, Any]] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        buf = b""
-        while True:
-            try:
-                chunk = os.read(self._from_child, 1 << 16)
-            except OSError:
-                chunk = b""
-            if not chunk:
-                break
-            buf += chunk
-            *msgs, buf = buf.split(b"\0")
-            with self._cond:
-                for raw in msgs:
-                    msg = json.loads(raw)
-                    if "id" in msg:
-                        self._replies[msg["id"]] = msg
-                    else:
-                        self.events.append(msg)
-                self._cond.notify_all()
-        with self._cond:
-            self._cond.notify_all()
-
-    def send(self, method: str, params: dict[str, Any] | None = None,
-             session: str | None = None, timeout_s: float = TIMEOUT_S) -> dict[str, Any]:
-        with self._cond:
-            self._id += 1
-            mid = self._id
-        msg: dict[str, Any] = {"id": mid, "method": method, "params": params or {}}
-        if session is not None:
-            msg["sessionId"] = session
-        os.write(self._to_child, json.dumps(msg).encode() + b"\0")
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while mid not in self._replies:
-                left = deadline - time.monotonic()
-                if left <= 0 or self.proc.poll() is not None:
-                    raise AssertionError(f"chromium did not answer {method}")
-                self._cond.wait(min(left, 0.5))
-            reply = self._replies.pop(mid)
-        if "error" in reply:
-            raise AssertionError(f"{method}: {reply['error']}")
-        return dict(reply.get("result", {}))
-
-    def open(self, url: str) -> Page:
-        target = self.send("Target.createTarget", {"url": "about:blank"})["targetId"]
-        session = self.send("Target.attachToTarget", {"targetId": target,
-                                                      "flatten": True})["sessionId"]
-        page = Page(self, session)
-        for domain in ("Runtime", "Log", "Page"):
-            self.send(f"{domain}.enable", session=session)
-        self.send("Page.navigate", {"url": url}, session=session)
-        return page
-
-    def close(self) -> None:
+    ep = tcp_endpoint(free_port())
+    maze = load_maze(MAZE)
+    fleet = "viewagent"
+    with zenoh.open(router_config([ep])) as router:
+        live = LiveView(router, fleet, "127.0.0.1:0", maze=maze, agents=2, period_s=0.1).start()
+        agent_s = zenoh.open(client_config([ep]))
         try:
-            self.send("Browser.close", timeout_s=5)
-        except (AssertionError, OSError):
-            pass
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=10)
-        for fd in (self._to_child, self._from_child):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+            node = AgentNode(AgentConfig(agent_id=1, trials=1, fleet=fleet, view_period_s=60.0),
+                             agent_s)
+            learner = make_agent(1, maze.shape, maze.starts[1], PRESETS["default"],
+                                 agent_rng(0, 0, 1))
+            learner.w[...] = np.random.default_rng(3).uniform(-2, 2, learner.w.shape)
+            learner.E[0, 5] = 0.75
+            learner.receive_discovery((0, 4), DiscoveryKind.OBSTACLE)
+            node.learner, node.shape, node.n_agents = learner, maze.shape, 2
 
-
-class Page:
-    def __init__(self, browser: Browser, session: str) -> None:
-        self.browser = browser
-        self.session = session
-
-    def eval(self, expression: str) -> Any:
-        r = self.browser.send("Runtime.evaluate", {"expression": expression,
-                                                   "returnByValue": True}, self.session)
-        if "exceptionDetails" in r:
-            raise AssertionError(f"evaluating {expression!r}: {r['exceptionDetails']}")
-        return r["result"].get("value")
-
-    def errors(self) -> list[str]:
-        """JS exceptions, console errors and error log entries of this page so far."""
-        out = []
-        with self.browser._cond:
-            events = [e for e in self.browser.events if e.get("sessionId") == self.session]
-        for e in events:
-            method, p = e.get("method"), e.get("params", {})
-            if method == "Runtime.exceptionThrown":
-                out.append(json.dumps(p.get("exceptionDetails", {}))[:500])
-            elif method == "Runtime.consoleAPICalled" and p.get("type") == "error":
-                out.append(json.dumps(p.get("args", []))[:500])
-            elif method == "Log.entryAdded" and p.get("entry", {}).get("level") == "error":
-                entry = p["entry"]
-                # a refused connection while the view server restarts is expected, not a bug
-                if entry.get("source") != "network":
-                    out.append(f"{entry.get('source')}: {entry.get('text')}")
-        try:
-            out.extend(self.eval("window.__errors || []"))
-        except AssertionError as exc:
-            out.append(str(exc))
-        return out
-
-    def dom(self) -> dict[str, Any]:
-        v = self.eval("""(() => {
-            const v = document.getElementById('view');
-            if (!v) return null;
-            return {version: Number(v.dataset.version), link: v.dataset.link,
-                    central: v.dataset.central,
-                    banner: document.getElementById('banner').classList.contains('show')
-                            ? document.getElementById('banner').textContent : '',
-                    agents: [...document.querySelectorAll('.agent')].map(e => ({
-                        id: Number(e.dataset.agent), steps: Number(e.dataset.steps),
-                        state: e.dataset.state}))};
-        })()""")
-        return v or {"version": 0, "agents": [], "link": "", "central": "", "banner": ""}
-
-    def screenshot(self, path: Path) -> None:
-        data = self.browser.send("Page.captureScreenshot", {"format": "png"},
-                                 self.session)["data"]
-        path.write_bytes(base64.b64decode(data))
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    exe = chromium_path()
-    with tempfile.TemporaryDirectory(prefix="dynafleet-chromium-") as profile:
-        b = Browser(exe, profile)
-        try:
-            b.send("Browser.getVersion")
-            yield b
+            def shown() -> bool:
+                node.publish_view(force=True)
+                return 1 in live.source.views
+            wait_until(shown, what="agent 1's tables in the view")
+            seq = node.view_seq
+            node.publish_view()  # within view_period_s: nothing
+            assert node.view_seq == seq
+            live.source.publish()
+            doc = json.loads(live.state.state_json()[1])
+            a1 = doc["agents"][1]
+            assert np.array_equal(np.array(a1["model"]), learner.world_model())
+            assert a1["model"][0][4] == 2
+            w = np.array(a1["w"]) / doc["value_scale"]
+            assert np.abs(w - learner.policy()).max() < 0.01
+            assert a1["E"][0][5] == 750
+            node.close()
+            big = AgentNode(AgentConfig(agent_id=0, trials=1, fleet=fleet), agent_s)
+            big.learner = make_agent(0, (80, 80), (0, 0), PRESETS["default"],
+                                     agent_rng(0, 0, 0))
+            big.publish_view(force=True)
+            assert big._view_off  # beyond MAX_VIEW_CELLS: no tables, no error
+            big.publish_view(force=True)
+            big.close()
+            agent_s.close()
+            node.publish_view(force=True)  # a put on a closed session: telemetry, ignored
         finally:
-            b.close()
+            live.close()
+            if not agent_s.is_closed():
+                agent_s.close()
 
+
+def _yellow_and_red(jpeg: bytes) -> tuple[tuple[int, ...], int, int]:
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert img is not None
+    yellow = np.all(np.abs(img.astype(int) - (0, 220, 255)) < 50, axis=2)  # the grid (BGR)
+    red = np.all(np.abs(img.astype(int) - (40, 40, 230)) < 50, axis=2)  # robot 0's circle
+    return img.shape, int(yellow.sum()), int(red.sum())
+
+
+def test_camera_feed_draws_grid_and_poses_and_only_when_watched() -> None:
+    """Central's picture for the view: the camera frame with the grid and the tracked pose,
+    published over zenoh at most ``max_hz`` (wall clock), nothing when nobody listens."""
+    zenoh = pytest.importorskip("zenoh")
+    from central.physical.camera_feed import CameraFeed
+    from central.physical.control import ControllerConfig
+    from central.physical.executor import PhysicalExecutor
+    from fleet.grid import Action
+    from fleet.maze import parse_maze
+    from fleet.transport import client_config, free_port, router_config, tcp_endpoint
+    from simworld.world import World
+
+    ep = tcp_endpoint(free_port())
+    fleet = "camfeed"
+    got: list[bytes] = []
+    arrived = threading.Event()
+
+    def on_picture(sample: Any) -> None:
+        got.append(bytes(sample.payload.to_bytes()))
+        arrived.set()
+
+    now = [0.0]
+    with World(parse_maze("0#..\n....\n...G\n", "<feed>"), 1, image_size=(240, 180),
+               seed=0) as world, zenoh.open(router_config([ep])) as viewer, \
+            zenoh.open(client_config([ep])) as central_s:
+        ex = PhysicalExecutor(world, 1, 0.25, link="ideal", camera_rate_hz=10.0,
+                              controller=ControllerConfig(cruise_wheel_rad_s=8.0,
+                                                          stop_radius_m=0.02))
+        feed = CameraFeed(central_s, fleet, max_hz=2.0, clock=lambda: now[0])
+        ex.submit(0, int(Action.DOWN), 1)
+        ex.advance(0.0)
+        for _ in range(3):  # nobody listens: nothing is drawn
+            ex.advance(0.1)
+            now[0] += 1.0
+            assert not feed.maybe_publish(ex)
+        assert feed.published == 0 and feed.last_jpeg is None
+        sub = viewer.declare_subscriber(m.key_view_camera(fleet), on_picture)
+        try:
+            wait_until(feed.matching, what="the view's subscription to match")
+            assert feed.maybe_publish(ex)
+            assert not feed.maybe_publish(ex)  # the same frame
+            ex.advance(0.1)
+            now[0] += 0.2
+            assert not feed.maybe_publish(ex)  # a new frame, but 0.2 s after the last picture
+            now[0] += 0.4
+            t0 = time.perf_counter()
+            assert feed.maybe_publish(ex)
+            cost_ms = (time.perf_counter() - t0) * 1000
+            wait_until(lambda: len(got) >= 2, what="two pictures over zenoh")
+        finally:
+            sub.undeclare()
+            feed.close()
+        assert feed.errors == 0 and feed.published == 2
+        seqs = [m.decode_view_camera(g)[0] for g in got]
+        assert seqs == [1, 2]
+        _, t_s, jpeg = m.decode_view_camera(got[-1])
+        assert t_s == pytest.approx(ex.sim_time_s)
+        shape, yellow, red = _yellow_and_red(jpeg)
+        assert shape[0] >= 360  # upscaled for legibility, like the recorded frames
+        assert yellow > 500 and red > 20, (yellow, red)
+        # A central serving its own view hands the picture over without zenoh.
+        sunk: list[bytes] = []
+        local = CameraFeed(None, fleet, sink=sunk.append, clock=lambda: now[0])
+        ex.advance(0.1)
+        assert local.maybe_publish(ex) and sunk and sunk[0][:2] == b"\xff\xd8"
+        ViewState().set_camera(sunk[0])
+    print(f"\ncamera feed: one picture drawn and encoded in {cost_ms:.1f} ms")
+
+
+# -- (b) the page in headless Chromium (the ``browser`` fixture: tests/conftest.py) ---------
 
 def test_page_shows_a_running_grid_fleet(browser: Browser, tmp_path: Path) -> None:
     state = ViewState()
@@ -578,7 +583,7 @@ def test_page_shows_a_running_grid_fleet(browser: Browser, tmp_path: Path) -> No
             lambda: (d := page.dom()) and d["version"] > first["version"]
             and sum(a["steps"] for a in d["agents"]) > sum(a["steps"] for a in first["agents"])
             and d, what="the step count to change")
-        assert all(a["state"] == "alive" for a in second["agents"])
+        assert all(a["state"] == "alive" and a["tables"] for a in second["agents"])
         assert page.eval("document.querySelector('#maze').width") > 100
         shot = tmp_path / "live_view.png"
         page.screenshot(shot)
@@ -625,3 +630,43 @@ def test_page_reconnects_when_the_server_restarts(browser: Browser) -> None:
         assert not page.errors(), page.errors()
     finally:
         server.close()
+
+
+def test_page_draws_streamed_tables_and_each_camera_frame(browser: Browser,
+                                                          tmp_path: Path) -> None:
+    """What a distributed physical run gives the page: tables from AgentView messages (through
+    :class:`ZenohSource`) and a camera JPEG that changes; the <img> loads every new frame."""
+    from central.view import jpeg_from_rgb
+
+    state = ViewState()
+    src = ZenohSource(state, None, "pg", maze=load_maze(MAZE), agents=2, query=lambda: None)
+    for k in (0, 1):
+        src.on_agent_alive(FakeSample(m.key_alive_agent("pg", k)))
+        src.on_progress(FakeSample(m.key_progress("pg", k), progress(k, 0, 3, 3, 10)))
+    src.on_view(FakeSample(m.key_view("pg", 0), view_msg(0, 1)))
+    rng = np.random.default_rng(0)
+
+    def frame() -> bytes:
+        return jpeg_from_rgb(rng.integers(0, 256, (120, 160, 3), dtype=np.uint8))
+
+    state.set_camera(frame())
+    src.poll_once()
+    with ViewServer(state, "127.0.0.1", 0) as server:
+        page = browser.open(server.url)
+        wait_until(lambda: [a["tables"] for a in page.dom()["agents"]] == [True, False],
+                   what="agent 0's tables on the page")
+        assert page.eval("!document.querySelector('.agent[data-agent=\"0\"] canvas.model')"
+                         ".hidden && document.querySelector('.agent[data-agent=\"1\"] .note')"
+                         ".hidden === false")
+        first = wait_until(lambda: (c := page.camera()) and c["shown"] and c["width"] == 160
+                           and c["frame"] >= 1 and c, what="the camera frame loaded")
+        for _ in range(3):  # each new frame is fetched once and shown
+            state.set_camera(frame())
+            src.poll_once()
+            n = state.camera_seq
+            wait_until(lambda n=n: page.camera()["frame"] == n, what=f"camera frame {n}")
+        last = page.camera()
+        assert last["loads"] > first["loads"] and last["src"] != first["src"]
+        assert last["width"] == 160 and last["height"] == 120
+        page.screenshot(tmp_path / "tables_and_camera.png")
+        assert not page.errors(), page.errors()

@@ -55,68 +55,14 @@ class FrameRecorder:
 
     def grid_lines_px(self, executor: Any) -> list[tuple[tuple[float, float],
                                                            tuple[float, float]]]:
-        cal = executor.loop.calibration
-        fr = executor.frame
-        lines = []
-        for r in range(fr.rows + 1):
-            y = r * fr.cell_size_m
-            lines.append(((0.0, y), (fr.width_m, y)))
-        for c in range(fr.cols + 1):
-            x = c * fr.cell_size_m
-            lines.append(((x, 0.0), (x, fr.height_m)))
-        out = []
-        for a, b in lines:
-            pa, pb = cal.to_image(np.array([a, b]))
-            out.append(((float(pa[0]), float(pa[1])), (float(pb[0]), float(pb[1]))))
-        return out
+        return grid_lines_px(executor)
 
     def poses_px(self, executor: Any) -> np.ndarray:
         """``(N, 3) [u, v, heading_rad]`` of the tracked robots in image coordinates."""
-        cal = executor.loop.calibration
-        poses = np.asarray(executor.poses(), dtype=float)
-        ahead = poses[:, :2] + 0.06 * np.c_[np.cos(poses[:, 2]), np.sin(poses[:, 2])]
-        p0 = cal.to_image(poses[:, :2])
-        p1 = cal.to_image(ahead)
-        heading = np.arctan2(p1[:, 1] - p0[:, 1], p1[:, 0] - p0[:, 0])
-        return np.c_[p0, heading]
+        return poses_px(executor)
 
     def annotate(self, image_rgb: np.ndarray, executor: Any) -> np.ndarray:
-        img = cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2BGR)
-        scale = max(1, 480 // max(1, img.shape[0]))
-        if scale > 1:
-            img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-        cal = executor.loop.calibration
-        fr = executor.frame
-        obstacles = np.asarray(executor.obstacles, dtype=bool)
-        for r in range(fr.rows):
-            for c in range(fr.cols):
-                goal = executor.goal == (r, c)
-                if not (obstacles[r, c] or goal):
-                    continue
-                x, y = fr.cell_center((r, c))
-                h = 0.35 * fr.cell_size_m
-                quad = np.array([[x - h, y - h], [x + h, y - h], [x + h, y + h], [x - h, y + h]])
-                px = (cal.to_image(quad) * scale).astype(np.int32)
-                color = (40, 180, 40) if goal else (40, 40, 200)
-                cv2.polylines(img, [px], True, color, 1, cv2.LINE_AA)
-        for (a, b) in self.grid_lines_px(executor):
-            cv2.line(img, (int(a[0] * scale), int(a[1] * scale)),
-                     (int(b[0] * scale), int(b[1] * scale)), (0, 220, 255), 1, cv2.LINE_AA)
-        poses = self.poses_px(executor)
-        lost = np.asarray(executor.loop.lost, dtype=bool)
-        ground = np.asarray(executor.poses(), dtype=float)[:, :2]
-        rim = cal.to_image(ground + np.array([0.05, 0.0]))  # a robot is 10 cm across
-        for k, (u, v, th) in enumerate(poses):
-            radius = max(4, int(np.hypot(rim[k, 0] - u, rim[k, 1] - v) * scale))
-            color = (128, 128, 128) if lost[k] else _COLORS_BGR[k % len(_COLORS_BGR)]
-            cu, cv = int(u * scale), int(v * scale)
-            cv2.circle(img, (cu, cv), radius, color, 2, cv2.LINE_AA)
-            cv2.line(img, (cu, cv), (int(cu + 1.6 * radius * np.cos(th)),
-                                     int(cv + 1.6 * radius * np.sin(th))), color, 2, cv2.LINE_AA)
-            cv2.putText(img, str(k), (cu + radius, cv - radius), cv2.FONT_HERSHEY_SIMPLEX,
-                        0.5, color, 1, cv2.LINE_AA)
-        cv2.putText(img, f"t = {executor.sim_time_s:6.1f} s", (8, 18), cv2.FONT_HERSHEY_SIMPLEX,
-                    0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        img, poses = annotate_frame(image_rgb, executor)
         self.last_raw = np.ascontiguousarray(image_rgb).copy()
         self.last_poses_px = poses
         return img
@@ -154,3 +100,73 @@ class FrameRecorder:
         frames[0].save(gif, save_all=True, append_images=frames[1:], duration=80, loop=0)
         written.append(gif)
         return written
+
+
+def grid_lines_px(executor: Any) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """The maze grid's lines, ground plane to image through the calibration (pixels)."""
+    cal = executor.loop.calibration
+    fr = executor.frame
+    lines = []
+    for r in range(fr.rows + 1):
+        y = r * fr.cell_size_m
+        lines.append(((0.0, y), (fr.width_m, y)))
+    for c in range(fr.cols + 1):
+        x = c * fr.cell_size_m
+        lines.append(((x, 0.0), (x, fr.height_m)))
+    px = cal.to_image(np.array([p for line in lines for p in line], dtype=float))
+    return [((float(pa[0]), float(pa[1])), (float(pb[0]), float(pb[1])))
+            for pa, pb in zip(px[0::2], px[1::2], strict=True)]
+
+
+def poses_px(executor: Any) -> np.ndarray:
+    """``(N, 3) [u, v, heading_rad]`` of the tracked robots in image coordinates."""
+    cal = executor.loop.calibration
+    poses = np.asarray(executor.poses(), dtype=float)
+    ahead = poses[:, :2] + 0.06 * np.c_[np.cos(poses[:, 2]), np.sin(poses[:, 2])]
+    p0 = cal.to_image(poses[:, :2])
+    p1 = cal.to_image(ahead)
+    heading = np.arctan2(p1[:, 1] - p0[:, 1], p1[:, 0] - p0[:, 0])
+    return np.c_[p0, heading]
+
+
+def annotate_frame(image_rgb: np.ndarray, executor: Any) -> tuple[np.ndarray, np.ndarray]:
+    """(BGR picture, tracked poses in pixels): the camera image upscaled to about 480 rows,
+    with the maze grid, the cells cell vision found (obstacles red, goal green) and every
+    tracked robot (circle, heading, id; grey when lost) drawn on it (seed1 Figure 3)."""
+    img = cv2.cvtColor(np.ascontiguousarray(image_rgb), cv2.COLOR_RGB2BGR)
+    scale = max(1, 480 // max(1, img.shape[0]))
+    if scale > 1:
+        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    cal = executor.loop.calibration
+    fr = executor.frame
+    obstacles = np.asarray(executor.obstacles, dtype=bool)
+    marked = [((r, c), executor.goal == (r, c)) for r in range(fr.rows) for c in range(fr.cols)
+              if obstacles[r, c] or executor.goal == (r, c)]
+    if marked:  # one projection for every marked cell's square
+        h = 0.35 * fr.cell_size_m
+        corners = np.array([[-h, -h], [h, -h], [h, h], [-h, h]])
+        centers = np.array([fr.cell_center(cell) for cell, _ in marked], dtype=float)
+        quads = (centers[:, None, :] + corners[None, :, :]).reshape(-1, 2)
+        px = (cal.to_image(quads) * scale).astype(np.int32).reshape(len(marked), 4, 2)
+        for (_, goal), quad in zip(marked, px, strict=True):
+            color = (40, 180, 40) if goal else (40, 40, 200)
+            cv2.polylines(img, [quad], True, color, 1, cv2.LINE_AA)
+    for (a, b) in grid_lines_px(executor):
+        cv2.line(img, (int(a[0] * scale), int(a[1] * scale)),
+                 (int(b[0] * scale), int(b[1] * scale)), (0, 220, 255), 1, cv2.LINE_AA)
+    poses = poses_px(executor)
+    lost = np.asarray(executor.loop.lost, dtype=bool)
+    ground = np.asarray(executor.poses(), dtype=float)[:, :2]
+    rim = cal.to_image(ground + np.array([0.05, 0.0]))  # a robot is 10 cm across
+    for k, (u, v, th) in enumerate(poses):
+        radius = max(4, int(np.hypot(rim[k, 0] - u, rim[k, 1] - v) * scale))
+        color = (128, 128, 128) if lost[k] else _COLORS_BGR[k % len(_COLORS_BGR)]
+        cu, cv = int(u * scale), int(v * scale)
+        cv2.circle(img, (cu, cv), radius, color, 2, cv2.LINE_AA)
+        cv2.line(img, (cu, cv), (int(cu + 1.6 * radius * np.cos(th)),
+                                 int(cv + 1.6 * radius * np.sin(th))), color, 2, cv2.LINE_AA)
+        cv2.putText(img, str(k), (cu + radius, cv - radius), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5, color, 1, cv2.LINE_AA)
+    cv2.putText(img, f"t = {executor.sim_time_s:6.1f} s", (8, 18), cv2.FONT_HERSHEY_SIMPLEX,
+                0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    return img, poses

@@ -36,6 +36,7 @@ from fleet.learner import PRESETS
 from fleet.maze import MazeError, load_maze, shortest_path_length
 from fleet.transport import (
     DEFAULT_LEASE_MS,
+    PARENT_ENV,
     check_endpoint,
     client_config,
     free_port,
@@ -126,6 +127,7 @@ def _env() -> dict[str, str]:
     env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
         os.pathsep)
     env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_ENV] = str(os.getpid())  # the children stop when the runner dies
     return env
 
 
@@ -378,23 +380,37 @@ class Fleet:
 
     @staticmethod
     def _reap(procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
+        """Wait for ``procs``; one that did not stop in time first writes every thread's stack
+        to its log (SIGUSR1, :func:`fleet.transport.stop_on_signals`), then is killed."""
         deadline = time.monotonic() + timeout_s
         for p in procs:
             try:
                 p.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                args = [str(a) for a in p.args]  # type: ignore[union-attr]
+                what = args[args.index("fleet.cli") + 1] if "fleet.cli" in args else "?"
+                print(f"dynafleet run: {what} (pid {p.pid}) did not stop in {timeout_s:.0f} s; "
+                      f"its threads' stacks are in its log; killed", file=sys.stderr, flush=True)
+                try:
+                    p.send_signal(signal.SIGUSR1)
+                    p.wait(1.0)
+                except (subprocess.TimeoutExpired, ProcessLookupError):
+                    pass
                 p.kill()
                 p.wait(5.0)
 
     def close(self) -> None:
-        self.stop()
-        undeclare_all(*self._decls)
-        if self.session is not None:
-            self.session.close()
-            self.session = None
-        for log in self._logs:
-            log.close()
-        self._logs.clear()
+        try:
+            self.stop()
+        finally:
+            undeclare_all(*self._decls)
+            self._decls.clear()
+            if self.session is not None:
+                self.session.close()
+                self.session = None
+            for log in self._logs:
+                log.close()
+            self._logs.clear()
 
     # -- results ----------------------------------------------------------------------------
     def read_result(self, k: int) -> dict[str, Any] | None:
@@ -488,10 +504,17 @@ def main(config: RunConfig) -> int:
         interrupted = True
         codes = {k: p.poll() for k, p in fleet.agents.items()}
     finally:
-        if live is not None:
-            live.close()
-        fleet.close()
-        signal.signal(signal.SIGTERM, old)
+        # A second Ctrl-C or SIGTERM while the fleet stops must not cut the cleanup short: a
+        # zenoh session left open hangs the interpreter at exit (ZENOH_NOTES trap 1).
+        old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        try:
+            if live is not None:
+                live.close()
+        finally:
+            fleet.close()
+            signal.signal(signal.SIGTERM, old)
+            signal.signal(signal.SIGINT, old_int)
     wall = time.monotonic() - t0
     summary = fleet.collect(wall)
     if config.progress and config.json_progress:
@@ -521,8 +544,8 @@ def cli_main(argv: list[str]) -> int:
                    help="physical: camera rate")
     p.add_argument("--link", default="ideal", choices=["ideal", "radio"],
                    help="physical: radio link model")
-    p.add_argument("--cruise", type=positive_float, default=4.0,
-                   help="physical: cruise wheel speed, rad/s")
+    p.add_argument("--cruise", type=positive_float, default=16.0,
+                   help="physical: cruise wheel speed, rad/s (16: 0.4 m/s)")
     p.add_argument("--loss", type=probability, default=0.0,
                    help="drop probability of the cooperation channels")
     p.add_argument("--delay", type=float, default=0.0, help="cooperation delay, seconds")

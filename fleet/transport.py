@@ -254,13 +254,55 @@ def undeclare_all(*declarations: Any) -> None:
 
 def stop_on_signals(stop: threading.Event | None = None, install: bool = True
                     ) -> threading.Event:
-    """The event a process's main loop watches; SIGTERM and SIGINT set it when ``install``."""
+    """The event a process's main loop watches; SIGTERM and SIGINT set it when ``install``.
+
+    With ``install``, SIGUSR1 also writes the stack of every thread to stderr (the process's
+    log), so a process that does not stop can be asked where it is (``kill -USR1 PID``).
+    """
+    import faulthandler
     import signal
 
     event = stop or threading.Event()
     if install:
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
+        watch_parent(event)
         def on_signal(signum: int, frame: object) -> None:
             event.set()
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
     return event
+
+
+#: Set by ``dynafleet run`` in its children's environment: the runner's pid.
+PARENT_ENV = "DYNAFLEET_PARENT_PID"
+
+
+def watch_parent(event: threading.Event, period_s: float = 0.5) -> threading.Thread | None:
+    """Set ``event`` when the process that spawned us (``$DYNAFLEET_PARENT_PID``) is gone.
+
+    A fleet's processes stop like on SIGTERM (checkpoint, results) when ``dynafleet run`` dies
+    without stopping them (``kill -9``): they do not linger waiting for a central that will
+    not come back. Without the variable (processes started by hand or by systemd) nothing is
+    watched.
+    """
+    import os
+    import sys
+
+    text = os.environ.get(PARENT_ENV)
+    if not text:
+        return None
+    try:
+        parent = int(text)
+    except ValueError:
+        print(f"ignoring {PARENT_ENV}={text!r}: not a pid", file=sys.stderr)
+        return None
+
+    def watch() -> None:
+        while not event.wait(period_s):
+            if os.getppid() != parent:
+                print(f"parent process {parent} is gone: stopping", file=sys.stderr, flush=True)
+                event.set()
+
+    t = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    t.start()
+    return t

@@ -135,3 +135,54 @@ def test_central_restart_agents_pause_and_resume(
     for k in (0, 1):
         seqs = [e["q"] for e in steps if e["a"] == k]
         assert seqs == list(range(1, len(seqs) + 1))  # none lost, none doubled
+
+
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        text = (task / "children").read_text().split()
+        out += [int(t) for t in text]
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def test_fleet_stops_when_the_runner_is_killed(tmp_path: Path) -> None:
+    """``kill -9`` of ``dynafleet run``: central and the agents notice and stop on their own,
+    and the agent leaves its checkpoint (learned data is not lost)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "run", "--maze", str(MAZE), "--agents", "1",
+         "--trials", "400", "--out", str(out), "--fleet", f"t{uuid.uuid4().hex[:10]}",
+         "--checkpoint-every", "20", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=str(REPO))
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:  # progress lines: wait until the agent has stepped
+            rec = json.loads(line) if line.startswith(b"{") else {}
+            if rec.get("event") == "progress" and rec.get("steps", 0) > 50:
+                steps = int(rec["steps"])
+                break
+        else:
+            raise AssertionError("the fleet never made progress")
+        kids = _children(proc.pid)
+        assert len(kids) == 2, kids  # central and one agent
+        proc.kill()
+        proc.wait(10)
+        wait_for(lambda: not any(_alive(k) for k in kids), 30.0, "the children to stop")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    for name in ("agent_0.log", "central.log"):
+        assert "is gone: stopping" in (out / name).read_text(), name
+    # The agent stopped as on SIGTERM: a checkpoint at least as new as the last progress seen.
+    assert read_checkpoint(out / "agent_0.ckpt")["seq"] >= steps

@@ -84,7 +84,7 @@ class CentralConfig:
     """Physical executor: the radio link model, ``radio`` or ``ideal``."""
     camera_hz: float | None = None
     """Physical executor: camera rate (default: the world's)."""
-    cruise_wheel_rad_s: float = 4.0
+    cruise_wheel_rad_s: float = 16.0
     """Physical executor: the controller's cruise wheel speed."""
     world_wait_s: float = 60.0
     """Physical executor: how long to wait for the world process at start."""
@@ -630,7 +630,11 @@ class PhysicalStepService(StepService):
                 print(f"central: step {seq} of agent {k} not submitted: {exc}", file=sys.stderr)
                 with self.lock:
                     self._inflight.pop(k, None)
-        results = ex.advance(dt_s)
+        # Immediate answers (obstacle, robot ahead) first, without moving time; a camera frame
+        # only when a robot is moving: an obstacle answer never waits for a frame.
+        results = ex.advance(0.0)
+        if dt_s > 0.0 and ex.moving:
+            results += ex.advance(dt_s)
         out: list[tuple[Any, bytes]] = []
         with self.lock:
             for r in results:
@@ -712,11 +716,12 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
 
     import zenoh
 
-    from central.physical.control import ControllerConfig
+    from central.physical.control import drive_config
     from central.physical.executor import PhysicalExecutor
+    from central.physical.radio import control_rate_hz
     from central.physical.zenoh_source import WorldUnavailable, ZenohWorld
     from fleet.transport import client_config
-    from simworld.world import World
+    from simworld.world import WHEEL_RADIUS_M, World
 
     assert config.agents is not None
     stop = stop_on_signals(stop, install_signals)
@@ -728,12 +733,14 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
         with zenoh.open(conf) as session:
             src = ZenohWorld(session, config.fleet, wait_s=config.world_wait_s)
             hz = config.camera_hz or src.camera_hz
+            period = 1.0 / hz
+            if config.link == "radio":
+                period = max(period, 1.0 / control_rate_hz(src.n_robots))
             ex = PhysicalExecutor(
                 typing.cast(World, src), src.n_robots, src.frame.cell_size_m,
                 rank=rank_for(config.preset, src.n_robots), link=config.link,
                 camera_rate_hz=hz,
-                controller=ControllerConfig(cruise_wheel_rad_s=config.cruise_wheel_rad_s,
-                                            stop_radius_m=0.02))
+                controller=drive_config(config.cruise_wheel_rad_s, period, WHEEL_RADIUS_M))
             service = PhysicalStepService(ex, config.agents, config.journal)
             node = PhysicalCentralNode(config, session, service)
             recorder = None
@@ -843,8 +850,8 @@ def cli_main(argv: list[str]) -> int:
                    help="physical: radio link model")
     p.add_argument("--camera-hz", type=float, default=None, help="physical: camera rate "
                    "(default: the world's)")
-    p.add_argument("--cruise", type=float, default=4.0,
-                   help="physical: cruise wheel speed, rad/s")
+    p.add_argument("--cruise", type=float, default=16.0,
+                   help="physical: cruise wheel speed, rad/s (16: 0.4 m/s)")
     p.add_argument("--fleet", default="dynafleet", help="fleet name (key prefix)")
     p.add_argument("--router", action="append", default=None,
                    help="router endpoint to connect to (repeatable), default tcp/127.0.0.1:7447")

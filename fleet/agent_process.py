@@ -84,6 +84,9 @@ class AgentConfig:
     resume: bool = False
     result: Path | None = None
     """Where the final JSON (legs and counters) is written."""
+    tables: Path | None = None
+    """Where the final tables (``E``, ``w``, model, first-goal snapshot) are written, in the
+    experiment's ``tables/*.npz`` format (for ``dynafleet plot``)."""
     max_decisions_per_leg: int = 100_000
     step_timeout_s: float = 1.0
     backoff_min_s: float = 0.001
@@ -581,6 +584,20 @@ class AgentNode:
         tmp = self.config.result.with_name(self.config.result.name + ".tmp")
         tmp.write_text(json.dumps(out, indent=1), encoding="utf-8")
         os.replace(tmp, self.config.result)
+        self.write_tables()
+
+    def write_tables(self) -> None:
+        if self.config.tables is None or self.learner is None:
+            return
+        from fleet.results import write_tables
+
+        a = self.learner
+        path = self.config.tables
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.stem + ".tmp.npz")
+        write_tables(tmp, a.evaluation().copy(), a.policy().copy(), a.world_model(),
+                     a.goal_cell, a.cell_of(a.start), a.first_goal_snapshot)
+        os.replace(tmp, path)
 
     def close(self) -> None:
         for link in (self.disc_link, self.value_link):
@@ -664,6 +681,7 @@ def cli_main(argv: list[str]) -> int:
     p.add_argument("--checkpoint-every", type=non_negative_int, default=200)
     p.add_argument("--resume", action="store_true")
     p.add_argument("--result", default=None, help="final result JSON file")
+    p.add_argument("--tables", default=None, help="final tables (.npz, for dynafleet plot)")
     p.add_argument("--max-decisions", type=positive_int, default=100_000)
     p.add_argument("--step-timeout", type=positive_float, default=1.0)
     a = p.parse_args(argv)
@@ -677,7 +695,8 @@ def cli_main(argv: list[str]) -> int:
             coop_loss=LossSpec(a.loss, a.delay, a.duplicate), step_loss=a.step_loss,
             checkpoint=Path(a.checkpoint) if a.checkpoint else None,
             checkpoint_every=a.checkpoint_every, resume=a.resume,
-            result=Path(a.result) if a.result else None, max_decisions_per_leg=a.max_decisions,
+            result=Path(a.result) if a.result else None,
+            tables=Path(a.tables) if a.tables else None, max_decisions_per_leg=a.max_decisions,
             step_timeout_s=a.step_timeout)
     except ValueError as exc:
         raise UsageError(str(exc)) from None

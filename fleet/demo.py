@@ -1,49 +1,83 @@
 """``dynafleet demo``: the main job on its embedded defaults, with nothing to start by hand.
 
-Runs seed1's comparison on the two-robot maze in-process: one symmetric agent against two
-cooperative symmetric agents, 5 trials out and back, many seeded runs, then prints seed2's
-per-trial report of run 0, the steps per trial with confidence intervals, and writes the figures.
+By default the physical fleet (SPEC §7): an embedded zenoh router, the pybullet world process,
+central with camera tracking, cell vision and control (not given the maze), and two agent
+processes with symmetric cooperative learning on the two-robot maze, 5 trials out and back.
+Live progress on the terminal; then the steps per trial, the results in the experiment's format
+(``legs.csv``, ``summary.json``, figures) and central's annotated camera frames and animation.
+
+``--in-process`` runs seed1's comparison instead: one symmetric agent against two cooperative
+ones on the grid, many seeded runs, seed2's per-trial report and the figures.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 from fleet import cliutil
 from fleet.experiment import run_experiment, spec_from_args
 
 ROOT = Path(__file__).resolve().parents[1]
+MAZE = ROOT / "mazes" / "two_robot.maze"
+
+
+def _trial_table(summary: dict[str, object]) -> str:
+    """Steps per trial (out and back, mean of the two legs) of every agent, and deadlocks."""
+    lines = ["trial  mean steps per leg  deadlocks"]
+    trials = summary.get("trials")
+    assert isinstance(trials, list)
+    for t in trials:
+        mean = "-" if t.get("mean") is None else f"{t['mean']:.1f}"
+        lines.append(f"{t['trial'] + 1:>5}  {mean:>18}  {t.get('deadlocks_mean') or 0:>9.1f}")
+    return "\n".join(lines)
+
+
+def physical(out: Path, quiet: bool, view: str | None, seed: int, maze: Path = MAZE,
+             legs: int = 10) -> int:
+    from fleet import plots, runner
+
+    args = ["--maze", str(maze), "--agents", "2", "--trials", str(legs), "--executor", "physical",
+            "--seed", str(seed), "--out", str(out), "--fleet", "demo"]
+    if quiet:
+        args.append("--quiet")
+    if view is not None:
+        args += ["--view", view]
+    rc = runner.cli_main(args)
+    summary_path = out / "summary.json"
+    if not summary_path.exists():
+        return rc
+    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    print(_trial_table(summary))
+    written = plots.make_figures(out, out / "figures")
+    print("results: " + ", ".join(str(out / n) for n in ("legs.csv", "summary.json")))
+    print("figures: " + ", ".join(str(p) for p in written))
+    camera = out / "camera"
+    if camera.exists():
+        print(f"camera frames and animation: {camera} (camera_overlay.png, frame_*.png, run.gif)")
+    return rc
 
 
 def cli_main(argv: list[str]) -> int:
     p = cliutil.Parser(prog="dynafleet demo", description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
-    p.add_argument("--runs", type=cliutil.positive_int, default=50)
+    p.add_argument("--in-process", action="store_true",
+                   help="seed1's comparison in one process instead (1 vs 2 agents, many runs)")
+    p.add_argument("--runs", type=cliutil.positive_int, default=50,
+                   help="--in-process: seeded runs per configuration")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--maze", default=str(MAZE), help="physical: maze with two starts "
+                   "(default mazes/two_robot.maze)")
+    p.add_argument("--trials", type=cliutil.positive_int, default=10,
+                   help="physical: legs per agent (default 10: 5 trials out and back)")
+    p.add_argument("--view", default=None, metavar="HOST:PORT",
+                   help="physical: serve the live web view, e.g. 127.0.0.1:8080")
     p.add_argument("--quiet", action="store_true")
-    p.add_argument("--physical", action="store_true",
-                   help="the distributed physical fleet instead: embedded router, pybullet "
-                        "world, central with camera tracking and control, 2 agent processes")
     a = p.parse_args(argv)
-    maze = ROOT / "mazes" / "two_robot.maze"
-    if a.physical:
-        from fleet import runner
-
-        out = Path(a.out)
-        args = ["--maze", str(maze), "--agents", "2", "--trials", "10", "--executor",
-                "physical", "--cruise", "10", "--seed", "1", "--out", str(out),
-                "--fleet", "demo"]
-        if a.quiet:
-            args.append("--quiet")
-        rc = runner.cli_main(args)
-        if (out / "summary.json").exists():
-            from fleet import plots
-
-            written = plots.make_figures(out, out / "figures")
-            print("figures: " + ", ".join(str(p) for p in written))
-        print(f"camera frames and animation: {out / 'camera'}")
-        return rc
-    args = ["--maze", str(maze), "--agents", "1,2", "--trials", "10", "--runs", str(a.runs),
-            "--out", a.out, "--seed", "1"]
+    if not a.in_process:
+        return physical(Path(a.out), a.quiet, a.view, a.seed, Path(a.maze), a.trials)
+    args = ["--maze", str(MAZE), "--agents", "1,2", "--trials", "10", "--runs", str(a.runs),
+            "--out", a.out, "--seed", str(a.seed)]
     if a.quiet:
         args.append("--quiet")
     summary = run_experiment(spec_from_args(args))

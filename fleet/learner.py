@@ -449,6 +449,8 @@ class _AgentBase:
         state["shape"] = [self.rows, self.cols]
         state["agent_id"] = self.agent_id
         state["config"] = self.config.to_dict()
+        if self.first_goal_snapshot is not None:  # seed1 Fig. 5 survives a resume
+            state["first_goal"] = {k: v.copy() for k, v in self.first_goal_snapshot.items()}
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -462,6 +464,9 @@ class _AgentBase:
         self.rng.bit_generator.state = state["rng"]
         self.leg = _leg_from_dict(state["leg"])
         self.completed = [_leg_from_dict(d) for d in state["completed"]]
+        first = state.get("first_goal")
+        self.first_goal_snapshot = (None if first is None else
+                                    {k: np.asarray(v).copy() for k, v in first.items()})
 
 
 def _leg_to_dict(s: LegStats) -> dict[str, Any]:

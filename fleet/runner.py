@@ -34,6 +34,7 @@ from fleet import messages as m
 from fleet.agent_process import learner_config, leg_from_json
 from fleet.learner import PRESETS
 from fleet.maze import MazeError, load_maze, shortest_path_length
+from fleet.results import slug
 from fleet.transport import (
     DEFAULT_LEASE_MS,
     PARENT_ENV,
@@ -92,7 +93,7 @@ class RunConfig:
     """Physical executor: camera rate (simulated time)."""
     link: str = "ideal"
     """Physical executor: ``ideal`` or ``radio`` (seed1 §3.4)."""
-    cruise: float = 4.0
+    cruise: float = 16.0
     """Physical executor: the controller's cruise wheel speed, rad/s."""
     step_timeout_s: float | None = None
     """Agents' step query timeout (default: the agent's; 5 s with the physical executor)."""
@@ -157,6 +158,11 @@ class Fleet:
 
     def result_path(self, k: int) -> Path:
         return self.path(f"agent_{k}.json")
+
+    @property
+    def label(self) -> str:
+        """The configuration's label in legs.csv and summary.json (and the tables' names)."""
+        return f"fleet-{self.config.preset}-loss{self.config.loss:g}"
 
     def checkpoint_path(self, k: int) -> Path:
         return self.path(f"agent_{k}.ckpt")
@@ -257,6 +263,7 @@ class Fleet:
                 "--checkpoint", str(self.checkpoint_path(k)),
                 "--checkpoint-every", str(c.checkpoint_every),
                 "--result", str(self.result_path(k)),
+                "--tables", str(self.path("tables") / f"{slug(self.label)}_agent{k}.npz"),
                 "--max-decisions", str(c.max_decisions_per_leg)]
         if c.planning is not None:
             args += ["--planning", str(c.planning)]
@@ -426,7 +433,7 @@ class Fleet:
         c = self.config
         maze = load_maze(c.maze)
         rows: list[dict[str, Any]] = []
-        label = f"fleet-{c.preset}-loss{c.loss:g}"
+        label = self.label
         totals: dict[str, int] = {}
         finished = 0
         for k in range(c.agents):

@@ -156,16 +156,20 @@ class ClosedLoop:
         """One camera period: physics, then render + track + control; returns the poses used."""
         self._advance_to(self.world.sim_time_s + self.frame_period_s)
         t = self.world.sim_time_s
+        image = None
+        if not self.use_ground_truth:
+            # First: a remote world steps and renders in one query, and its ground truth
+            # (statistics only) comes with the frame.
+            image = self.last_image = self.world.render()
         truth = self.world.ground_truth()
         if self.n > 1:
             d = np.linalg.norm(truth[:, None, :2] - truth[None, :, :2], axis=2)
             d[np.diag_indices(self.n)] = np.inf
             self.stats.min_distance_m = min(self.stats.min_distance_m, float(d.min()))
-        if self.use_ground_truth:
+        if image is None:
             poses = truth
         else:
-            self.last_image = self.world.render()
-            res = self.tracker.update(self.last_image)
+            res = self.tracker.update(image)
             self.last = res
             poses = res.poses
             self.lost = res.lost.copy()

@@ -149,10 +149,10 @@ class WorldNode:
                 for k in req.lift:
                     self.world.lift(k)
                 self._apply(req.wheels)
-                if req.op == "step":
+                if req.op == "step" or req.dt_s > 0.0:  # a render may carry steps first
                     self.world.step(req.dt_s)
                     self.steps += 1
-                else:
+                if req.op == "render":
                     frame = self._render_locked()
                 t = self.world.sim_time_s
                 poses = self.world.ground_truth()

@@ -334,6 +334,19 @@ class TestDeterminismAndState:
         np.testing.assert_array_equal(a.E, b.E)
         assert a.decide() == b.decide()
 
+    def test_first_goal_snapshot_survives_a_checkpoint(self):
+        from fleet.maze import parse_maze
+        from fleet.sim import run_fleet
+        r = run_fleet(parse_maze("S..\n..G\n"), 1, LearnerConfig(planning=5), 2, seed=3)
+        a = r.agents[0]
+        assert a.first_goal_snapshot is not None
+        b = DynaAgent(0, (2, 3), (0, 0), LearnerConfig(planning=5), agent_rng(3, 0, 0))
+        assert b.first_goal_snapshot is None
+        b.load_state_dict(a.state_dict())
+        assert b.first_goal_snapshot is not None
+        for k, v in a.first_goal_snapshot.items():
+            np.testing.assert_array_equal(b.first_goal_snapshot[k], v)
+
 
 def test_dyna_q_learns_the_corridor():
     from fleet.maze import parse_maze

@@ -12,6 +12,7 @@ import pytest
 from central.physical.control import (
     ControllerConfig,
     HeadingPositionController,
+    drive_config,
     min_stop_radius_m,
 )
 from fleet.maze import load_maze, shortest_path
@@ -82,6 +83,52 @@ def test_bad_config_is_named() -> None:
     with pytest.raises(ValueError, match="target"):
         HeadingPositionController().set_target(math.inf, 0.0)
     assert min_stop_radius_m(0.1, 1 / 30) == pytest.approx(0.0025)
+
+
+def test_turn_in_place_is_bounded_but_driving_is_not() -> None:
+    cfg = ControllerConfig(cruise_wheel_rad_s=16.0, max_wheel_rad_s=16.0,
+                           kp_wheel_rad_s_per_rad=8.0, max_turn_wheel_rad_s=6.0)
+    c = HeadingPositionController(cfg)
+    c.set_target(-1.0, 0.0)  # behind: turn in place, bounded
+    cmd = c.update(np.array([0.0, 0.0, 0.0]), 0.0)
+    assert cmd.left_rad_s == -cmd.right_rad_s and abs(cmd.right_rad_s) == 6.0
+    unbounded = HeadingPositionController(ControllerConfig(
+        cruise_wheel_rad_s=16.0, max_wheel_rad_s=16.0, kp_wheel_rad_s_per_rad=8.0))
+    unbounded.set_target(-1.0, 0.0)
+    assert abs(unbounded.update(np.array([0.0, 0.0, 0.0]), 0.0).right_rad_s) == 16.0
+    c.set_target(1.0, math.tan(math.radians(44.0)))  # ahead, 44 degrees left: driving
+    cmd = c.update(np.array([0.0, 0.0, 0.0]), 1.0)  # cruise plus the full PID signal
+    assert cmd.right_rad_s == 16.0
+    assert cmd.left_rad_s == pytest.approx(16.0 - 8.0 * math.radians(44.0))
+
+
+def test_drive_config_stop_radius_is_safe_for_speed_and_period() -> None:
+    slow = drive_config(8.0, 0.1, 0.025)
+    assert slow.stop_radius_m == 0.02 and slow.max_wheel_rad_s == 8.0
+    fast = drive_config(16.0, 0.1, 0.025)
+    assert fast.max_wheel_rad_s == 16.0
+    assert fast.stop_radius_m == pytest.approx(1.25 * min_stop_radius_m(0.4, 0.1))
+    with pytest.raises(ValueError, match="cruise_wheel_rad_s"):
+        drive_config(0.0, 0.1, 0.025)
+    with pytest.raises(ValueError, match="max_turn_wheel_rad_s"):
+        ControllerConfig(max_turn_wheel_rad_s=-1.0)
+
+
+def test_fast_drive_config_reaches_each_cell() -> None:
+    """Central's default drive (16 rad/s, 10 Hz camera, ideal link) through the camera."""
+    maze = load_maze(ROOT / "mazes" / "two_robot.maze")
+    with World(maze, 2, image_size=(240, 180)) as w:
+        cfg = drive_config(16.0, 0.1, 0.025)
+        loop = ClosedLoop(w, camera_rate_hz=10.0, ideal_link=True, controller=cfg)
+        path = shortest_path(maze, maze.starts[0])
+        for cell in path[1:8]:
+            loop.set_target_cell(0, cell)
+            assert loop.run_until_arrived([0], timeout_s=4.0), cell
+            loop.step_frame()  # let it brake
+            x, y = w.frame.cell_center(cell)
+            gt = w.ground_truth()[0]
+            assert math.hypot(gt[0] - x, gt[1] - y) < cfg.stop_radius_m + 0.01, cell
+            assert w.frame.cell_of(gt[0], gt[1]) == cell
 
 
 def test_closed_loop_through_camera_reaches_each_cell() -> None:

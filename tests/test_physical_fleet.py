@@ -2,8 +2,8 @@
 
 ``dynafleet run --executor physical``: router, the pybullet world process (lock-step, robots on
 the maze's starts), central with the physical executor (not given the maze: camera, tracking,
-cell vision, control) and the agents. Small mazes, a 240x180 camera at 10 Hz, an ideal link and a
-fast cruise speed keep each run within about half a minute on two cores.
+cell vision, control) and the agents. Small mazes, a 240x180 camera at 10 Hz, an ideal link and
+central's default drive (16 rad/s) keep each run within about half a minute on two cores.
 """
 
 from __future__ import annotations
@@ -34,8 +34,7 @@ pytestmark = pytest.mark.timeout(240)
 
 
 def _config(tmp_path: Path, maze: Path, agents: int, **kw: Any) -> runner.RunConfig:
-    args: dict[str, Any] = {"trials": 2, "planning": 20, "cruise": 8.0, "timeout_s": 300.0,
-                            "progress": False}
+    args: dict[str, Any] = {"trials": 2, "planning": 20, "timeout_s": 300.0, "progress": False}
     args.update(kw)
     return runner.RunConfig(maze=maze, agents=agents, out=tmp_path / "out", executor="physical",
                             fleet=f"p{uuid.uuid4().hex[:10]}", **args)
@@ -43,6 +42,9 @@ def _config(tmp_path: Path, maze: Path, agents: int, **kw: Any) -> runner.RunCon
 
 def _results(tmp_path: Path, agents: int) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     out = tmp_path / "out"
+    if not (out / "central.json").exists():  # say where central was (its stack, if killed)
+        logs = {p.name: p.read_text(errors="replace")[-4000:] for p in out.glob("*.log")}
+        raise AssertionError(f"central wrote no central.json; logs: {logs}")
     central = json.loads((out / "central.json").read_text())
     return central, [json.loads((out / f"agent_{k}.json").read_text()) for k in range(agents)]
 
@@ -77,10 +79,6 @@ def test_one_agent_two_legs_is_the_grid_learner(tmp_path: Path) -> None:
     print(f"\nphysical fleet, 1 agent: {results[0]['seq']} steps in {wall:.1f} s")
 
 
-@pytest.mark.skip(reason="intermittent (about 1 run in 4 here): after a 2-robot physical run "
-                  "the agents finish but central sometimes never writes central.json; the "
-                  "cause is not found yet (issue 4 note). The in-process 2-robot executor "
-                  "test, tests/test_physical_executor.py, covers the physical layer itself")
 @pytest.mark.parametrize("seed", [2, 3, 4])
 def test_two_agents_finish_two_legs(tmp_path: Path, seed: int) -> None:
     maze = tmp_path / "two.maze"
@@ -208,3 +206,26 @@ def test_send_estop_without_central_is_not_confirmed() -> None:
     ep = tcp_endpoint(free_port())
     with zenoh.open(router_config([ep])), zenoh.open(client_config([ep])) as s:
         assert not send_estop(s, "nobody", True, timeout_s=0.5)
+
+
+def test_demo_runs_the_physical_fleet(tmp_path: Path) -> None:
+    """``dynafleet demo`` (what ``make demo`` runs), on a small maze and 2 legs: the physical
+    fleet of 2 agents, then the trial table, results, figures, camera frames and animation."""
+    maze = tmp_path / "two.maze"
+    maze.write_text(TWO)
+    out = tmp_path / "demo"
+    proc = subprocess.run([sys.executable, "-m", "fleet.cli", "demo", "--out", str(out),
+                           "--maze", str(maze), "--trials", "2", "--seed", "3", "--quiet"],
+                          capture_output=True, text=True, cwd=str(REPO), timeout=200)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "trial  mean steps per leg" in proc.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["executor"] == "physical" and summary["agents_finished"] == 2
+    assert (out / "legs.csv").read_text().count("\n") == 1 + 2 * 2  # header + 2 agents x 2 legs
+    assert (out / "figures" / "steps_per_trial.png").stat().st_size > 1000
+    for k in range(2):  # the agents' tables, in the experiment's format, and their figures
+        assert (out / "tables" / f"fleet-default-loss0_agent{k}.npz").exists()
+        assert (out / "figures" / f"policy_fleet-default-loss0_agent{k}.png").exists()
+    assert (out / "figures" / "symmetric_fleet-default-loss0_agent0.png").exists()
+    assert (out / "camera" / "run.gif").stat().st_size > 1000
+    assert list((out / "camera").glob("frame_*.png"))

@@ -51,6 +51,10 @@ class ControllerConfig:
     integral_limit_rad_s: float = 0.5
     #: Saturation of each wheel command.
     max_wheel_rad_s: float = 8.0
+    #: Bound on the differential signal while turning in place (None: only the saturation).
+    #: The heading is measured once per command period, so a turn faster than about a third of
+    #: the remaining error per period overshoots; this bounds the turn rate.
+    max_turn_wheel_rad_s: float | None = None
     #: Derivative and integral are skipped across gaps longer than this (stale estimates).
     max_dt_s: float = 0.5
 
@@ -60,11 +64,37 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {v}")
+        tc = self.max_turn_wheel_rad_s
+        if tc is not None and not (math.isfinite(tc) and tc > 0.0):
+            raise ValueError(f"max_turn_wheel_rad_s must be positive and finite, got {tc}")
         for name in ("kp_wheel_rad_s_per_rad", "ki_wheel_rad_s_per_rad_s",
                      "kd_wheel_rad_s_per_rad_per_s", "integral_limit_rad_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"{name} must be >= 0 and finite, got {v}")
+
+
+def drive_config(cruise_wheel_rad_s: float, command_period_s: float,
+                 wheel_radius_m: float) -> ControllerConfig:
+    """Central's controller for a cruise speed and a command period.
+
+    The wheel limit follows the cruise speed, the heading gain is doubled from the default and
+    the turn in place is bounded to 6 rad/s of differential (about 20 degrees per 0.1 s period
+    for the simulated robot) so that it does not overshoot between two camera frames; the stop
+    radius is the safe one for the speed and period (:func:`min_stop_radius_m`, with 25 %
+    margin), at least 2 cm. Measured on the simulated robot (0.25 m cells, 10 Hz): 1.2 s per
+    move at 16 rad/s against 2.2 s with the default gains at 8 rad/s.
+    """
+    if not (math.isfinite(cruise_wheel_rad_s) and cruise_wheel_rad_s > 0.0):
+        raise ValueError(f"cruise_wheel_rad_s must be positive, got {cruise_wheel_rad_s}")
+    if not (math.isfinite(command_period_s) and command_period_s > 0.0):
+        raise ValueError(f"command_period_s must be positive, got {command_period_s}")
+    stop = max(0.02, 1.25 * min_stop_radius_m(cruise_wheel_rad_s * wheel_radius_m,
+                                              command_period_s))
+    return ControllerConfig(cruise_wheel_rad_s=cruise_wheel_rad_s,
+                            max_wheel_rad_s=max(8.0, cruise_wheel_rad_s),
+                            kp_wheel_rad_s_per_rad=8.0, max_turn_wheel_rad_s=6.0,
+                            stop_radius_m=stop)
 
 
 @dataclass(frozen=True)
@@ -136,6 +166,8 @@ class HeadingPositionController:
         diff = (cfg.kp_wheel_rad_s_per_rad * err + cfg.ki_wheel_rad_s_per_rad_s * self._integral
                 + cfg.kd_wheel_rad_s_per_rad_per_s * deriv)
         common = cfg.cruise_wheel_rad_s if abs(err) <= cfg.turn_in_place_rad else 0.0
+        if common == 0.0 and cfg.max_turn_wheel_rad_s is not None:
+            diff = min(max(diff, -cfg.max_turn_wheel_rad_s), cfg.max_turn_wheel_rad_s)
         lim = cfg.max_wheel_rad_s
         left = min(max(common - diff, -lim), lim)
         right = min(max(common + diff, -lim), lim)

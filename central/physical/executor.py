@@ -172,7 +172,8 @@ class PhysicalExecutor:
                              f"{need_m:.4f} m for a {period_s:.3f} s command period")
         if cfg.stop_radius_m >= 0.3 * cell_size_m:
             raise ValueError(f"stop_radius_m={cfg.stop_radius_m:.4f} is too large for "
-                             f"{cell_size_m} m cells (link {link}, {n_robots} robots)")
+                             f"{cell_size_m} m cells (link {link}, {n_robots} robots, "
+                             f"{period_s:.3f} s between commands): lower the cruise speed")
         self.controller_config = cfg
         self.command_period_s = period_s
         self.lost_limit_frames = int(lost_limit_frames)
@@ -230,6 +231,11 @@ class PhysicalExecutor:
     def positions(self) -> dict[int, Cell]:
         """Measured cell of every robot (the last known one for a lost robot)."""
         return {k: self._measured_cell(k) for k in range(self.n)}
+
+    @property
+    def moving(self) -> bool:
+        """Is a granted move in flight (is simulated time needed to finish a step)?"""
+        return bool(self._moves)
 
     def busy(self, agent: int) -> bool:
         """Has ``agent`` a step submitted or in flight?"""

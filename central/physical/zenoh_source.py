@@ -5,15 +5,17 @@ layer uses (``n_robots``, ``grid_shape``, ``frame``, ``camera``, ``fiducials_gro
 ``render``, ``step``, ``set_wheel_speeds``, ``sim_time_s`` and ``ground_truth``), backed by the
 world process of :mod:`simworld.process` over zenoh.
 
-Simulated time is **lock-step**: central owns the clock. ``set_wheel_speeds`` queues a command;
-``step(dt)`` and ``render()`` are queries on ``world/step`` that carry the queued commands, so
-the world applies them at exactly the simulated time the in-process executor would, then steps
-or renders and replies with the new sim time, the ground truth (only for the executor's
-minimum-distance statistic) and, for a render, the frame. A retried query carries the same
-``seq`` and the world replays its answer instead of stepping twice. This keeps the remote run
-deterministic and independent of the wall-clock speed of rendering and tracking, which a
-free-running world publishing on a ``RingChannel`` would not be (a slow tracker would skip
-frames and the controllers would see stale poses).
+Simulated time is **lock-step**: central owns the clock. ``set_wheel_speeds`` queues a command
+and ``step(dt)`` queues physics steps; ``render()`` is a query on ``world/step`` that carries
+both, so the world applies the commands, steps and renders at exactly the simulated times the
+in-process executor would, and replies with the new sim time, the ground truth (only for the
+executor's minimum-distance statistic) and the frame: one round trip per camera frame with the
+ideal link. A command or a lift queued after pending steps first sends those steps (a ``step``
+query), so the order of commands and time is always the in-process one. A retried query
+carries the same ``seq`` and the world replays its answer instead of stepping twice. This
+keeps the remote run deterministic and independent of the wall-clock speed of rendering and
+tracking, which a free-running world publishing on a ``RingChannel`` would not be (a slow
+tracker would skip frames and the controllers would see stale poses).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 
 from fleet import messages as m
 from simworld.geometry import GridFrame
-from simworld.world import CameraInfo
+from simworld.world import PHYSICS_DT_S, CameraInfo
 
 
 class WorldUnavailable(RuntimeError):
@@ -54,6 +56,8 @@ class ZenohWorld:
         self._truth = np.zeros((self.n_robots, 3))
         self._pending: dict[int, tuple[float, float]] = {}
         self._lift: set[int] = set()
+        #: Physics steps queued for the next query (the world rounds every step to whole ones).
+        self._steps = 0
         self._seq = 0
         self.queries = 0
 
@@ -76,7 +80,8 @@ class ZenohWorld:
 
     @property
     def sim_time_s(self) -> float:
-        return self._t
+        """Simulated time, including the steps queued for the next query."""
+        return self._t + self._steps * PHYSICS_DT_S
 
     def fiducials_ground(self) -> np.ndarray:
         return self._fiducials.copy()
@@ -92,6 +97,8 @@ class ZenohWorld:
         for name, v in (("left_rad_s", left_rad_s), ("right_rad_s", right_rad_s)):
             if not math.isfinite(v):
                 raise ValueError(f"{name} must be finite, got {v}")
+        if self._steps:
+            self._flush()  # the command takes effect after the queued time, as in-process
         self._pending.pop(robot, None)  # keep the order of the latest commands
         self._pending[robot] = (float(left_rad_s), float(right_rad_s))
 
@@ -99,24 +106,33 @@ class ZenohWorld:
         """Queue taking ``robot`` off the floor; done with the next step or render."""
         if not 0 <= robot < self.n_robots:
             raise ValueError(f"robot must be in 0..{self.n_robots - 1}, got {robot}")
+        if self._steps:
+            self._flush()
         self._lift.add(robot)
         self._pending.pop(robot, None)
 
     def step(self, dt_s: float) -> None:
-        """Advance the remote physics by ``dt_s`` (the world rounds to whole physics steps)."""
+        """Advance the remote physics by ``dt_s``, rounded to whole physics steps (at least
+        one) like :meth:`simworld.world.World.step`; sent with the next query."""
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
-        remaining = float(dt_s)
-        while True:  # a step query is bounded; long steps go in pieces
-            piece = min(remaining, m.MAX_STEP_S)
-            self._query("step", piece)
-            remaining -= piece
-            if remaining <= 1e-12:
-                return
+        n = max(1, round(dt_s / PHYSICS_DT_S))
+        max_steps = int(m.MAX_STEP_S / PHYSICS_DT_S)  # a query carries a bounded step
+        while n > 0:
+            if self._steps >= max_steps:
+                self._flush()
+            take = min(n, max_steps - self._steps)
+            self._steps += take
+            n -= take
+
+    def _flush(self) -> None:
+        """Send the queued steps (and commands) now."""
+        self._query("step", self._steps * PHYSICS_DT_S)
 
     def render(self) -> np.ndarray:
-        """The camera image ``(H, W, 3)`` uint8 at the current sim time."""
-        frame = self._query("render", 0.0)
+        """The camera image ``(H, W, 3)`` uint8 at the current sim time (after the queued
+        commands and steps, which go with the same query)."""
+        frame = self._query("render", self._steps * PHYSICS_DT_S)
         _, _, img = m.decode_frame(frame, (self.camera.height_px, self.camera.width_px))
         return np.asarray(img)
 
@@ -140,6 +156,7 @@ class ZenohWorld:
                     continue
                 self._pending.clear()
                 self._lift.clear()  # done: the world has parked them
+                self._steps = 0
                 self._t = t
                 self._truth = np.asarray(poses, dtype=float)
                 if op == "render" and not frame:

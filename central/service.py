@@ -176,6 +176,8 @@ class StepService:
                 self.counters["journal_replayed"] += 1
             elif kind == "join":
                 rec.cell = (int(e["c"][0]), int(e["c"][1]))
+                if "s" in e:  # the physical executor's start, as tracked when it first joined
+                    rec.start = (int(e["s"][0]), int(e["s"][1]))
                 rec.last_seq = max(rec.last_seq, int(e.get("q", 0)))
                 rec.on_floor, rec.joined, rec.finished = True, True, False
             elif kind == "leave":
@@ -543,7 +545,24 @@ class PhysicalStepService(StepService):
         if journal is not None:
             if journal.exists():
                 self._replay(journal)
+                self._home_after_restart(starts)
             self._journal = open(journal, "a", encoding="utf-8")  # noqa: SIM115
+
+    def _home_after_restart(self, seen: dict[int, Cell]) -> None:
+        """A robot seen away from the cell of its last answered step was moving when the last
+        central died: that step was never answered, so the robot goes back to its cell first."""
+        for k, rec in self.records.items():
+            if not rec.joined or rec.finished or seen[k] == rec.cell:
+                continue
+            try:
+                self.executor.home(k, rec.cell)
+            except ValueError as exc:
+                print(f"central: robot {k} seen in {seen[k]}, on record in {rec.cell}: "
+                      f"cannot home it ({exc})", file=sys.stderr, flush=True)
+                continue
+            self.counters["homed"] = self.counters.get("homed", 0) + 1
+            print(f"central: robot {k} seen in {seen[k]} but on record in {rec.cell} (a move "
+                  f"was in flight): driving it back", flush=True)
 
     def _free(self, cell: Cell) -> bool:
         r, c = cell
@@ -554,7 +573,8 @@ class PhysicalStepService(StepService):
         with self.lock:
             rec = self.records[msg.sender]
             rec.on_floor, rec.joined, rec.finished = True, True, False
-            self._log({"e": "join", "a": msg.sender, "c": list(rec.cell), "q": rec.last_seq})
+            self._log({"e": "join", "a": msg.sender, "c": list(rec.cell), "q": rec.last_seq,
+                       "s": list(rec.start)})
             return m.Assign(m.CENTRAL_ID, msg.seq, msg.sender, self.grid_shape[0],
                             self.grid_shape[1], rec.start, rec.cell, rec.last_seq,
                             self.n_agents)
@@ -574,7 +594,8 @@ class PhysicalStepService(StepService):
                     return self._refuse(rec, k, msg.seq, "wrong_cell")
                 if not rec.on_floor:
                     rec.on_floor, rec.finished = True, False
-                    self._log({"e": "join", "a": k, "c": list(rec.cell), "q": rec.last_seq})
+                    self._log({"e": "join", "a": k, "c": list(rec.cell), "q": rec.last_seq,
+                               "s": list(rec.start)})
                 self._inflight[k] = msg.seq
                 self._submit.append((k, msg.action, msg.seq))
             held = self._held.setdefault((k, msg.seq), [])
@@ -768,7 +789,7 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
             last_sweep = 0.0
             fp = 1.0 / hz
             while not stop.is_set():
-                busy = service.busy() or ex.estopped
+                busy = service.busy() or ex.estopped or ex.moving
                 try:
                     answer(service.pump(fp if busy else 0.0))
                     if recorder is not None and busy:

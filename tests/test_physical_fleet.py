@@ -229,3 +229,64 @@ def test_demo_runs_the_physical_fleet(tmp_path: Path) -> None:
     assert (out / "figures" / "symmetric_fleet-default-loss0_agent0.png").exists()
     assert (out / "camera" / "run.gif").stat().st_size > 1000
     assert list((out / "camera").glob("frame_*.png"))
+
+
+def _last_journal_cell(path: Path, agent: int) -> tuple[int, int] | None:
+    cell = None
+    for line in path.read_text().splitlines():
+        e = json.loads(line)
+        if e.get("a") == agent and e.get("e") in ("step", "join"):
+            cell = (int(e["c"][0]), int(e["c"][1]))
+    return cell
+
+
+def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: Path) -> None:
+    """kill -9 of a physical central while its robot is between cells: the restarted central
+    drives the robot back to the cell of its last answered step, the agent's retry executes
+    that step once, and the agent finishes its legs. (It plans on its own while central is
+    away, so its legs are not the grid run's any more.)"""
+    import signal
+
+    from simworld.geometry import GridFrame
+
+    maze = MAZES / "seed2_fig2.maze"
+    cfg = _config(tmp_path, maze, 1, seed=0)
+    fleet = runner.Fleet(cfg)
+    poses = _Poses()
+    frame = GridFrame(*load_maze(maze).shape, 0.25)
+    journal = tmp_path / "out" / "central.journal"
+    try:
+        fleet.start()
+        sub = fleet.session.declare_subscriber(m.key_world_poses(cfg.fleet), poses)
+        fleet._decls.append(sub)
+        _wait(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
+              "3 steps")
+        assert fleet.central is not None
+        for _ in range(500):  # freeze central (and so the lock-step world) until caught
+            fleet.signal_central(signal.SIGSTOP)
+            t, p = poses.get()
+            x, y = float(p[0, 0]), float(p[0, 1])
+            seen = frame.cell_of(x, y)
+            cx, cy = frame.cell_center(seen)
+            inside = 0.125 - max(abs(x - cx), abs(y - cy))  # margin to the cell's border
+            # Past the border of an unanswered move, by more than a frame's travel (4 cm).
+            if seen != _last_journal_cell(journal, 0) and inside > 0.05:
+                break
+            fleet.signal_central(signal.SIGCONT)
+            _wait(lambda: poses.get()[0] > t, 30.0, "the next frame")  # noqa: B023
+        else:
+            raise AssertionError("never caught the robot between two cells")
+        fleet.signal_central(signal.SIGKILL)
+        fleet.central.wait(10)
+        fleet.start_central()
+        codes = fleet.wait_agents(180.0)
+        assert codes == {0: 0}
+    finally:
+        fleet.close()
+    log = (tmp_path / "out" / "central.log").read_text()
+    assert "(a move was in flight): driving it back" in log
+    central, results = _results(tmp_path, 1)
+    _check_exactly_once(central, results)
+    assert central["counters"]["homed"] == 1
+    assert results[0]["finished"] and len(results[0]["legs"]) == 2
+    assert central["agents"]["0"]["start"] == [0, 0]  # journaled, not the restart's view

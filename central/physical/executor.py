@@ -100,6 +100,8 @@ class ExecutorStats:
     timeouts: int = 0
     guard_stops: int = 0
     estops: int = 0
+    #: Robots driven back to the cell on record before their next step (:meth:`home`).
+    homings: int = 0
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     #: Mean wheel commands delivered per robot per second (the control frequency).
@@ -199,6 +201,8 @@ class PhysicalExecutor:
         self.estop_latch = EStopLatch()
         self._pending: list[tuple[int, int, int]] = []
         self._moves: dict[int, _Move] = {}
+        #: Robots being driven back to a cell (:meth:`home`), and that cell.
+        self._homing: dict[int, Cell] = {}
         self.lifted: set[int] = set()
         self._lost_reported = np.zeros(self.n, dtype=bool)
         self._due_s = source.sim_time_s
@@ -234,12 +238,31 @@ class PhysicalExecutor:
 
     @property
     def moving(self) -> bool:
-        """Is a granted move in flight (is simulated time needed to finish a step)?"""
-        return bool(self._moves)
+        """Is a granted move (or a homing) in flight: is simulated time needed?"""
+        return bool(self._moves or self._homing)
+
+    def home(self, agent: int, cell: Cell) -> None:
+        """Drive ``agent``'s robot to the center of ``cell`` before its next step.
+
+        Central calls this after a restart for a robot the camera sees away from the cell its
+        journal says it is in: the move that was in flight when central died was never answered,
+        so the robot goes back, and the agent's retry executes that step again (exactly once).
+        Its requests wait until the robot has arrived; the cell is reserved meanwhile.
+        """
+        if not 0 <= agent < self.n:
+            raise ValueError(f"agent must be in 0..{self.n - 1}, got {agent}")
+        if not self.frame.contains(cell) or self.vision.classes[cell] == CellClass.OBSTACLE:
+            raise ValueError(f"cannot home robot {agent} to {cell}: not a free cell")
+        if agent in self._moves:
+            raise ValueError(f"agent {agent} is moving")
+        x, y = self.frame.cell_center(cell)
+        self.loop.controllers[agent].set_target(x, y)
+        self._homing[agent] = cell
 
     def busy(self, agent: int) -> bool:
         """Has ``agent`` a step submitted or in flight?"""
-        return agent in self._moves or any(a == agent for a, _, _ in self._pending)
+        return (agent in self._moves or agent in self._homing
+                or any(a == agent for a, _, _ in self._pending))
 
     def stats(self) -> ExecutorStats:
         s = self._stats
@@ -264,7 +287,7 @@ class PhysicalExecutor:
             raise ValueError(f"agent must be in 0..{self.n - 1}, got {agent}")
         if not 0 <= action < 4:
             raise ValueError(f"action must be in 0..3, got {action}")
-        if self.busy(agent):
+        if agent in self._moves or any(a == agent for a, _, _ in self._pending):
             raise ValueError(f"agent {agent} already has a step in progress (seq {seq})")
         self._pending.append((agent, int(action), int(seq)))
         self._stats.submitted += 1
@@ -311,13 +334,15 @@ class PhysicalExecutor:
         """Sensor checks and arbitration of the round's requests; starts the granted moves."""
         if not self._pending or self.estop_latch.engaged:
             return []  # held during an emergency stop, answered after release
-        pending, self._pending = self._pending, []
+        pending = [p for p in self._pending if p[0] not in self._homing]
+        self._pending = [p for p in self._pending if p[0] in self._homing]  # wait for arrival
         out: list[StepResult] = []
         for k in range(self.n):
-            if k not in self._moves and not self.loop.lost[k]:
+            if k not in self._moves and k not in self._homing and not self.loop.lost[k]:
                 self._cell[k] = self._measured_cell(k)
         positions = {k: self._cell[k] for k in range(self.n) if k not in self.lifted}
         in_flight = {k: m.target for k, m in self._moves.items()}
+        in_flight.update(self._homing)
         requests: list[Request] = []
         actions: dict[int, tuple[int, int]] = {}
         for agent, action, seq in pending:
@@ -388,6 +413,11 @@ class PhysicalExecutor:
                 self._cell[k] = self._measured_cell(k)
         if self.estop_latch.engaged:
             return out
+        for k, cell in list(self._homing.items()):
+            if self.loop.controllers[k].arrived:
+                del self._homing[k]
+                self._cell[k] = cell
+                self._stats.homings += 1
         for k, move in list(self._moves.items()):
             move.active_s += frame_period_s
             arrived = self.loop.controllers[k].arrived

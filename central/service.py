@@ -29,6 +29,7 @@ releases the emergency stop on the fleet's stop key (:mod:`central.estop`).
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 import time
@@ -818,7 +819,12 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
             with service.lock:
                 service.counters.update({"moves": st.moves, "move_timeouts": st.timeouts,
                                          "lost_reports": st.lost_reports,
-                                         "guard_stops": st.guard_stops, "frames": st.frames})
+                                         "guard_stops": st.guard_stops, "frames": st.frames,
+                                         "homings": st.homings,
+                                         # Closest two robots came (ground truth), mm.
+                                         "min_distance_mm": (int(st.min_distance_m * 1000)
+                                                             if math.isfinite(st.min_distance_m)
+                                                             else -1)})
             service.release_held()
             node.close()
             if config.status_file is not None:

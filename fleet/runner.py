@@ -382,6 +382,10 @@ class Fleet:
             self._reap([self.central],
                        timeout_s if self.config.executor == "grid" else 3 * timeout_s)
         if self.world is not None and self.world.poll() is None:
+            if self.central is not None and self.central.poll() not in (None, 0):
+                # Central failed (e.g. the world stopped answering): the world's stacks go to
+                # world.log before it is stopped, to say where it was.
+                self.world.send_signal(signal.SIGUSR1)
             self.world.send_signal(signal.SIGTERM)
             self._reap([self.world], timeout_s)
 

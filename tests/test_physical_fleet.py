@@ -290,3 +290,20 @@ def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: P
     assert central["counters"]["homed"] == 1
     assert results[0]["finished"] and len(results[0]["legs"]) == 2
     assert central["agents"]["0"]["start"] == [0, 0]  # journaled, not the restart's view
+
+
+def test_four_agents_finish_and_never_touch(tmp_path: Path) -> None:
+    """Four robots packed in a corner of a small floor, over processes: every leg finishes,
+    every step is executed once, and no two robots ever come closer than one diameter."""
+    from simworld.world import ROBOT_DIAMETER_M
+
+    maze = tmp_path / "four.maze"
+    maze.write_text("01...\n23...\n.....\n....G\n")
+    rc = runner.main(_config(tmp_path, maze, 4, seed=1))
+    assert rc == 0
+    central, results = _results(tmp_path, 4)
+    assert all(r["finished"] and len(r["legs"]) == 2 for r in results)
+    _check_exactly_once(central, results)
+    c = central["counters"]
+    assert c["lost_reports"] == 0 and c["move_timeouts"] == 0
+    assert c["min_distance_mm"] > 1000 * ROBOT_DIAMETER_M, c

@@ -1,22 +1,31 @@
 """Color tracking of every robot in the overhead camera image (SPEC §7, seed1 §3.3).
 
-Each robot carries a flat top plate of its own hue with a white stripe (the heading cue) running
-from the plate's center to its front rim. Per frame and per robot the :class:`Tracker`
+Each robot carries a flat top plate of its own hue with a white heading cue: the stripe of
+half-width ``w`` from the plate's center to its front rim (:mod:`simworld.world`). Per frame and
+per robot the :class:`Tracker`
 
 1. thresholds the robot's hue (and a minimum saturation and brightness) in a window around the
-   robot's last image position, falling back to a search of the whole image to re-acquire it;
-2. takes the largest blob, rejects it if it touches the image border (the background beyond the
-   floor is bright and its edges can look like anything), and fills its convex hull: the notched
-   disc's hull is the whole plate;
-3. maps the hull polygon to the ground at plate height (homography, then the height correction
-   of :mod:`central.physical.calibration`) and takes the polygon's centroid as the position;
-4. takes the pixels of the hull that are not plate colored (the cue) and points the heading from
-   the plate center to their centroid, both mapped to the ground.
+   robot's last image position, falling back to a search of the whole image to re-acquire it,
+   and takes the largest blob that does not touch the image border (the background beyond the
+   floor is bright and its edges can look like anything);
+2. fits the marker's known shape to the pixels around the blob at sub-pixel precision
+   (:func:`fit_markers`, all robots in one batch): the pixel centers are mapped to the ground
+   at plate height (homography, then the height correction of
+   :mod:`central.physical.calibration`), where the plate is a true disc; for a candidate center
+   and yaw each pixel's share of the plate-colored part (the disc without the cue) is modelled
+   with one-pixel soft edges (:func:`marker_parts`), and the pixels' chroma (``max - min`` of
+   R, G, B: high on the plate; low on the white cue, the floor, the grey chassis and black
+   alike) is fitted by ``background + contrast * share`` in least squares.
+   The fit starts from the best of a few yaws, each with the center that the blob's centroid
+   implies, and refines yaw and center by Gauss-Newton steps. Whole-pixel steps of a
+   thresholded cue's centroid do not limit the heading any more: every pixel on the marker's
+   edges counts with its partial coverage.
 
 On the first frame the robots are found by a full search and their hues calibrated: the blobs'
 measured hues are matched to the nominal palette by cyclic order (a color cast shifts hues but
 keeps their order) and then followed slowly, so a real camera's cast and changing light are
-absorbed. A robot not found is flagged ``lost`` and keeps its last pose with confidence 0.
+absorbed. A robot not found is flagged ``lost`` and keeps its last pose with confidence 0; a
+robot whose marker fit fails keeps its last heading, with half the confidence.
 """
 
 from __future__ import annotations
@@ -49,13 +58,21 @@ class TrackerConfig:
     min_hue_tolerance: float = 2.5
     #: Half-size of the search window around the last position, in plate radii.
     window_radii: float = 3.0
-    #: A blob smaller than this fraction of the expected plate area is not a plate.
+    #: A blob smaller than this fraction of the expected plate-colored area is not a plate.
     min_area_fraction: float = 0.3
     max_area_fraction: float = 2.5
     #: Weight of a new measurement in the running per-robot hue estimate.
     hue_update_rate: float = 0.05
-    #: The cue must cover at least this fraction of the hull for a heading measurement.
-    min_cue_fraction: float = 0.04
+    #: Marker fit: pixels up to this far outside the plate's rim (image pixels) take part.
+    fit_margin_px: float = 1.0
+    #: Marker fit: width of the soft edge of the modelled coverage (image pixels).
+    fit_edge_px: float = 1.0
+    #: Marker fit: number of yaws of the coarse search, and Gauss-Newton iterations after it.
+    fit_coarse_yaws: int = 8
+    fit_iterations: int = 5
+    #: Marker fit: also start from the best yaw turned by 90 degrees or more when it scores at
+    #: least this share of the best.
+    fit_second_start: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -69,21 +86,217 @@ class TrackResult:
     image_px: np.ndarray
 
 
-def hull_center_offset_m(plate_radius_m: float, cue_half_width_m: float) -> float:
-    """How far the convex hull's centroid lies behind the plate center (toward the back).
+@dataclass(frozen=True)
+class MarkerFit:
+    """One marker's result of :func:`fit_markers` (lengths in the units of its points)."""
 
-    The cue stripe of half-width ``w`` reaches the rim at angles ``+-a``, ``sin a = w / R``;
-    the hull of the remaining colored disc lacks the circular segment beyond the chord between
-    those points (area ``R^2 (2a - sin 2a) / 2``, centroid ``4 R sin^3 a / (3 (2a - sin 2a))``
-    from the center).
+    yaw_rad: float
+    center: np.ndarray
+    #: ``b`` and ``a`` of ``obs = a + b * coverage``: the plate's contrast (positive when the
+    #: fit makes sense) and the level of everything else.
+    contrast: float
+    background: float
+    #: Root mean square residual of the observations.
+    rms: float
+    #: Positive contrast, finite, and the center moved less than a radius from its start.
+    ok: bool
+
+
+def cue_area(radius: float, half_width: float) -> float:
+    """Area of the cue: the stripe ``x >= 0, |y| <= w`` inside the disc of radius ``R``."""
+    w = min(max(half_width, 0.0), radius)
+    r = radius
+    return w * math.sqrt(max(r * r - w * w, 0.0)) + r * r * math.asin(w / r)
+
+
+def plate_centroid_offset(radius: float, half_width: float) -> float:
+    """How far behind the plate's center the centroid of its plate-colored part lies.
+
+    The plate-colored part is the disc minus the cue stripe ``x >= 0, |y| <= w``, whose area is
+    :func:`cue_area` and whose first moment along ``x`` is ``R^2 w - w^3 / 3``. For the
+    half-disc cue (``w = R``) this is the half-disc's ``4 R / (3 pi)``.
     """
-    if cue_half_width_m <= 0.0:
+    w = min(max(half_width, 0.0), radius)
+    if w == 0.0:
         return 0.0
-    r = plate_radius_m
-    a = math.asin(cue_half_width_m / r)
-    seg_area = r * r * (2 * a - math.sin(2 * a)) / 2.0
-    seg_dist = 4.0 * r * math.sin(a) ** 3 / (3.0 * (2 * a - math.sin(2 * a)))
-    return seg_area * seg_dist / (math.pi * r * r - seg_area)
+    moment = radius * radius * w - w**3 / 3.0
+    return moment / (math.pi * radius * radius - cue_area(radius, w))
+
+
+def marker_parts(d: np.ndarray, yaw: np.ndarray, radius: float | np.ndarray,
+                 half_width: float | np.ndarray, edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Soft coverages ``(..., M)`` of points by the marker's plate-colored part and by its cue.
+
+    ``d (..., M, 2)`` are the points relative to the candidate centers, ``yaw (...)`` the
+    candidates' headings, ``radius`` and ``half_width`` scalars or arrays of ``yaw``'s shape.
+    The cue is the stripe ``0 <= x``, ``|y| <= half_width`` (marker frame, ``x`` forward)
+    inside the disc of ``radius``, the plate-colored part the rest of the disc. Every edge is a
+    linear ramp of width ``edge`` (about one pixel: the share of a pixel that an edge crossing
+    it covers goes from 0 to 1 over one pixel).
+    """
+    yaw = np.asarray(yaw, dtype=np.float64)
+    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), yaw.shape)[..., None]
+    w = np.broadcast_to(np.asarray(half_width, dtype=np.float64), yaw.shape)[..., None]
+    inv = 1.0 / edge
+    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
+    x = d[..., 0] * c + d[..., 1] * s
+    y = d[..., 1] * c - d[..., 0] * s
+    disc = np.clip(0.5 + (r - np.hypot(d[..., 0], d[..., 1])) * inv, 0.0, 1.0)
+    # A cue as wide as the plate is its whole front half: no side edges.
+    w_side = np.where(w < r, w, np.inf)
+    cue = (disc * np.clip(0.5 + x * inv, 0.0, 1.0)
+           * np.clip(0.5 + (w_side - np.abs(y)) * inv, 0.0, 1.0))
+    return np.asarray(disc - cue), np.asarray(cue)
+
+
+def plate_coverage_gradient(d: np.ndarray, yaw: np.ndarray, radius: np.ndarray,
+                            half_width: np.ndarray, edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Plate-colored coverage ``(n, m)`` of :func:`marker_parts` and its derivatives.
+
+    One candidate per marker: ``d (n, m, 2)`` are the points relative to the centers,
+    ``yaw``, ``radius`` and ``half_width`` have shape ``(n,)``. The derivatives ``(n, 3, m)``
+    are by the yaw and by the center's x and y (where a ramp is clipped, 0).
+    """
+    inv = 1.0 / edge
+    r, w = radius[:, None], half_width[:, None]
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    dx, dy = d[..., 0], d[..., 1]
+    x = dx * c + dy * s
+    y = dy * c - dx * s
+    rho = np.maximum(np.hypot(dx, dy), 1e-9)
+
+    def ramp(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The clipped ramp ``0.5 + u / edge`` and its slope."""
+        v = 0.5 + u * inv
+        return np.clip(v, 0.0, 1.0), np.where((v > 0.0) & (v < 1.0), inv, 0.0)
+
+    disc, g_disc = ramp(r - rho)
+    front, g_front = ramp(x)
+    side, g_side = ramp(np.where(w < r, w, np.inf) - np.abs(y))
+    g_side = -np.sign(y) * g_side  # d side / d y
+    cue = front * side
+    plate = disc * (1.0 - cue)
+    # d plate = d disc (1 - cue) - disc (d front side + front d side), with
+    # d disc = -g_disc d rho, d front = g_front d x, d side = g_side d y.
+    k_rho = -g_disc * (1.0 - cue)
+    k_x = -disc * g_front * side
+    k_y = -disc * front * g_side
+    # Yaw turns the marker frame: dx/dyaw = y, dy/dyaw = -x. Moving the center by (ex, ey)
+    # moves the points by (-ex, -ey) relative to it.
+    d_yaw = k_x * y - k_y * x
+    d_cx = -k_rho * dx / rho - k_x * c + k_y * s
+    d_cy = -k_rho * dy / rho - k_x * s - k_y * c
+    return np.asarray(plate), np.stack((d_yaw, d_cx, d_cy), axis=1)
+
+
+#: Largest Gauss-Newton step of :func:`fit_markers`: yaw (rad), center (units).
+_MAX_STEP = np.array([0.3, 1.0, 1.0])
+
+
+def fit_markers(points: np.ndarray, obs: np.ndarray, weights: np.ndarray, centroids: np.ndarray,
+                radius: np.ndarray, half_width: np.ndarray, edge: float = 1.0,
+                coarse_yaws: int = 8, iterations: int = 5,
+                second_start: float = 0.7) -> list[MarkerFit]:
+    """Center and yaw of each of ``n`` markers from its own observations, in one batch.
+
+    Marker ``j`` is observed as ``obs[j] (m,)`` at ``points[j] (m, 2)`` where ``weights[j]`` is
+    1 (0 for padding): high on its plate-colored part, low elsewhere (on the cue and the
+    background alike). ``centroids[j]`` is where the plate-colored part's centroid was seen
+    (e.g. its blob's), ``radius[j]`` and ``half_width[j]`` are the plate's radius and the cue's
+    half-width. Use units of about one image pixel (``edge`` is a pixel's width in them).
+
+    The model is ``obs = a + b * coverage`` (:func:`marker_parts`), ``a, b`` solved in least
+    squares for any geometry. Each of ``coarse_yaws`` yaws is tried with the center the
+    centroid implies (:func:`plate_centroid_offset`); Gauss-Newton iterations on
+    ``(yaw, center)`` (with ``a, b`` projected out) start from the best one, and also from the
+    best one at least 90 degrees away from it when that scores at least ``second_start`` times
+    as well (a marker seen small can fit nearly as well turned around, and Gauss-Newton does
+    not get across); the better end wins.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    z = np.asarray(obs, dtype=np.float64)
+    wt = np.asarray(weights, dtype=np.float64)
+    if pts.ndim != 3 or pts.shape[2] != 2 or z.shape != pts.shape[:2] or wt.shape != z.shape:
+        raise ValueError(f"points must be (n, m, 2) with obs and weights (n, m), got "
+                         f"{pts.shape}, {z.shape}, {wt.shape}")
+    n = len(pts)
+    if n == 0:
+        return []
+    r = np.asarray(radius, dtype=np.float64).reshape(n)
+    hw = np.asarray(half_width, dtype=np.float64).reshape(n)
+    if not (np.all(r > 0.0) and np.all(hw > 0.0) and edge > 0.0):
+        raise ValueError("radius, half_width and edge must be positive")
+    count = wt.sum(axis=1)
+    if np.any(count < 6):
+        raise ValueError("every marker needs at least 6 points of weight 1")
+    if coarse_yaws < 4 or iterations < 0:
+        raise ValueError(f"need coarse_yaws >= 4 and iterations >= 0, got {coarse_yaws}, "
+                         f"{iterations}")
+
+    def centered(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """``a (k, ..., m)`` minus its mean over each marker's points, zero on padding."""
+        w_ = wt[rows].reshape(len(rows), *([1] * (a.ndim - 2)), -1)
+        mean = (a * w_).sum(axis=-1, keepdims=True) / count[rows].reshape(w_.shape[:-1] + (1,))
+        return np.asarray((a - mean) * w_)
+
+    every = np.arange(n)
+    zc = centered(z, every)
+    # Coarse search: the yaws, each with the center that the centroid implies.
+    off = np.array([plate_centroid_offset(float(r[j]), float(hw[j])) for j in range(n)])
+    yaws = np.linspace(-math.pi, math.pi, coarse_yaws, endpoint=False)
+    centers = (np.asarray(centroids, dtype=np.float64).reshape(n, 1, 2)
+               + off[:, None, None] * np.stack((np.cos(yaws), np.sin(yaws)), axis=1))
+    cov = centered(marker_parts(pts[:, None] - centers[:, :, None],
+                                np.broadcast_to(yaws, (n, coarse_yaws)), r[:, None],
+                                hw[:, None], edge)[0], every)
+    num = np.einsum("nkm,nm->nk", cov, zc)
+    score = np.where(num > 0.0, num * num / (np.einsum("nkm,nkm->nk", cov, cov) + 1e-12), 0.0)
+    best = np.argmax(score, axis=1)
+    turn = np.abs((yaws[None, :] - yaws[best][:, None] + math.pi) % (2.0 * math.pi) - math.pi)
+    other = np.argmax(np.where(turn >= math.pi / 2.0 - 1e-9, score, -1.0), axis=1)
+    twice = score[every, other] >= second_start * score[every, best]
+    rows = np.r_[every, every[twice]]  # the marker of each start
+    first = np.r_[best, other[twice]]
+    start = centers[rows, first]
+    p = np.c_[yaws[first], start]
+    ridge = 1e-6 * np.eye(3)
+    for _ in range(iterations):
+        plate, grad = plate_coverage_gradient(pts[rows] - p[:, None, 1:], p[:, 0], r[rows],
+                                              hw[rows], edge)
+        f = centered(plate, rows)
+        var = np.maximum(np.einsum("km,km->k", f, f), 1e-9)
+        b = np.einsum("km,km->k", f, zc[rows]) / var
+        res = zc[rows] - b[:, None] * f
+        jac = b[:, None, None] * centered(grad, rows)
+        jac -= np.einsum("kim,km->ki", jac, f)[..., None] * (f / var[:, None])[:, None]
+        jtj = np.einsum("kim,kjm->kij", jac, jac)
+        jtj += ridge * (np.trace(jtj, axis1=1, axis2=2)[:, None, None] + 1e-12)
+        step = np.linalg.solve(jtj, np.einsum("kim,km->ki", jac, res)[..., None])[..., 0]
+        step = np.clip(step, -_MAX_STEP, _MAX_STEP)
+        p = p + step
+        if float(np.abs(step).max()) < 1e-4:
+            break
+    plate = marker_parts(pts[rows] - p[:, None, 1:], p[:, 0], r[rows], hw[rows], edge)[0]
+    f = centered(plate, rows)
+    var = np.maximum(np.einsum("km,km->k", f, f), 1e-9)
+    num = np.einsum("km,km->k", f, zc[rows])
+    explained = np.where(num > 0.0, num * num / var, 0.0)
+    # The better end of each marker's starts (the first start unless the second beats it).
+    pick = every.copy()
+    second = np.arange(n, len(rows))
+    better = explained[second] > explained[rows[second]]
+    pick[rows[second[better]]] = second[better]
+    p, start, plate, f = p[pick], start[pick], plate[pick], f[pick]
+    b = num[pick] / var[pick]
+    a = ((z - b[:, None] * plate) * wt).sum(axis=1) / count
+    resid = zc - b[:, None] * f
+    rms = np.sqrt(np.einsum("nm,nm->n", resid, resid) / count)
+    moved = np.hypot(p[:, 1] - start[:, 0], p[:, 2] - start[:, 1])
+    ok = (b > 0.0) & np.all(np.isfinite(p), axis=1) & (moved < r)
+    yaw = (p[:, 0] + math.pi) % (2.0 * math.pi) - math.pi
+    return [MarkerFit(yaw_rad=float(yaw[j]), center=p[j, 1:].copy(), contrast=float(b[j]),
+                      background=float(a[j]), rms=float(rms[j]), ok=bool(ok[j]))
+            for j in range(n)]
 
 
 def _circ_dist(h: np.ndarray, ref: float) -> np.ndarray:
@@ -106,7 +319,12 @@ class _Blob:
 
 
 class Tracker:
-    """Tracks N robots by plate color; call :meth:`update` once per camera frame."""
+    """Tracks N robots by plate color; call :meth:`update` once per camera frame.
+
+    ``cue_half_width_m`` is the half-width of the heading-cue stripe (up to the plate radius:
+    then the cue is the plate's whole front half); 0 means no cue: positions only, headings
+    are not measured.
+    """
 
     def __init__(self, calibration: GroundCalibration, hues_deg: Sequence[float],
                  plate_height_m: float, plate_radius_m: float,
@@ -118,6 +336,9 @@ class Tracker:
                              f"{plate_height_m}")
         if not plate_radius_m > 0.0:
             raise ValueError(f"plate_radius_m must be positive, got {plate_radius_m}")
+        if not 0.0 <= cue_half_width_m <= plate_radius_m:
+            raise ValueError(f"cue_half_width_m must be in [0, plate_radius_m], got "
+                             f"{cue_half_width_m}")
         self.cal = calibration
         self.config = config or TrackerConfig()
         self.n = len(hues_deg)
@@ -125,15 +346,17 @@ class Tracker:
         self.hue = self.nominal_hue.copy()
         self.plate_height_m = float(plate_height_m)
         self.plate_radius_m = float(plate_radius_m)
-        if not 0.0 <= cue_half_width_m < plate_radius_m:
-            raise ValueError(f"cue_half_width_m must be in [0, plate_radius_m), got "
-                             f"{cue_half_width_m}")
-        self.hull_offset_m = hull_center_offset_m(plate_radius_m, cue_half_width_m)
+        self.cue_half_width_m = float(cue_half_width_m)
+        #: Share of the plate's disc that is plate colored (the rest is the cue).
+        self.plate_fraction = 1.0 - cue_area(plate_radius_m, cue_half_width_m) / (
+            math.pi * plate_radius_m**2)
         self._poses = np.zeros((self.n, 3))
         self._uv = np.zeros((self.n, 2))
         self._frames_lost = np.full(self.n, -1, dtype=np.int64)  # -1: never seen
         self._started = False
         self._tol = np.full(self.n, self.config.max_hue_tolerance)
+        self._conf = np.zeros(self.n)
+        self._centroid_offset_m = plate_centroid_offset(plate_radius_m, cue_half_width_m)
 
     # ------------------------------------------------------------------ helpers
 
@@ -173,65 +396,94 @@ class Tracker:
         return out
 
     def _plausible(self, blob: _Blob, r_px: float | None = None) -> bool:
-        """Blob area within the configured range of the plate's expected image area."""
+        """Blob area within the configured range of the plate-colored part's expected area."""
         cfg = self.config
         if r_px is None:
             h, w = blob.mask.shape
             r_px = float(self._plate_radius_px(np.array([[blob.x0 + w / 2.0,
                                                           blob.y0 + h / 2.0]]))[0])
-        exp_area = math.pi * r_px**2
+        exp_area = self.plate_fraction * math.pi * r_px**2
         return cfg.min_area_fraction * exp_area <= blob.area <= cfg.max_area_fraction * exp_area
 
-    def _measure(self, blob: _Blob, hsv: np.ndarray, k: int,
-                 r_px: float | None = None) -> tuple[np.ndarray, float, bool]:
-        """Pose ``(3,)`` of robot ``k`` from its blob, a confidence, and whether yaw was seen."""
-        m8 = blob.mask.astype(np.uint8)
-        contours, _ = cv2.findContours(m8, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float32)
-        hull = cv2.convexHull(pts).reshape(-1, 2)
-        # Pixel-center coordinates in the full image (pixel [i, j] has center (j+.5, i+.5)).
-        hull_uv = hull.astype(np.float64) + [blob.x0 + 0.5, blob.y0 + 0.5]
-        hull_g = self.cal.to_ground(hull_uv, self.plate_height_m)
-        mom = cv2.moments(hull_g.astype(np.float32).reshape(-1, 1, 2))
-        if abs(mom["m00"]) < 1e-12:
-            center_g = hull_g.mean(axis=0)
-        else:
-            center_g = np.array([mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]])
-        filled = np.zeros_like(m8)
-        cv2.fillConvexPoly(filled, hull.astype(np.int32), 1)
-        hull_area = int(filled.sum())
-        cue = (filled > 0) & ~blob.mask
-        h, w = blob.mask.shape
-        win = hsv[blob.y0:blob.y0 + h, blob.x0:blob.x0 + w]
-        # Cue pixels are bright and unsaturated; this drops the colorless blur fringe at a rim.
-        cue &= (win[:, :, 1] < self.config.min_saturation) & (win[:, :, 2] >= self.config.min_value)
-        n_cue = int(cue.sum())
-        if r_px is None:
-            r_px = float(self._plate_radius_px(hull_uv.mean(axis=0)[None])[0])
-        exp_area = math.pi * r_px**2
-        conf = min(hull_area / exp_area, exp_area / max(hull_area, 1))
-        yaw_seen = n_cue >= max(1, self.config.min_cue_fraction * hull_area)
-        yaw = float(self._poses[k, 2])
-        if yaw_seen:
-            ys, xs = np.nonzero(cue)
-            cue_uv = np.array([[blob.x0 + xs.mean() + 0.5, blob.y0 + ys.mean() + 0.5]])
-            cue_g = self.cal.to_ground(cue_uv, self.plate_height_m)[0]
-            d = cue_g - center_g
-            yaw = math.atan2(float(d[1]), float(d[0]))
-            # The hull lacks the rim segment across the cue's mouth: its centroid lies behind
-            # the plate center by a known amount.
-            center_g = center_g + self.hull_offset_m * np.array([math.cos(yaw), math.sin(yaw)])
-        else:
-            conf *= 0.5
-        uv_c = self.cal.to_image(center_g[None], self.plate_height_m)[0]
-        self._uv[k] = uv_c
-        # Follow slow color changes (light, cast) with the blob's own hue.
-        hues = win[:, :, 0][blob.mask]
-        if hues.size:
-            hm = _circ_mean(hues)
+    def _measure(self, hsv: np.ndarray,
+                 found: Sequence[tuple[int, _Blob, float | None]]) -> None:
+        """Poses of the robots ``found`` as ``(k, blob, expected plate radius px or None)``.
+
+        Sets each one's pose, image position, confidence and frames lost; the marker fits are
+        done in one batch (:func:`fit_markers`).
+        """
+        if not found:
+            return
+        cfg = self.config
+        ks = np.array([k for k, _, _ in found])
+        n = len(ks)
+        # The blob's centroid is the origin of the fit.
+        uv0 = np.empty((n, 2))
+        area = np.empty(n)
+        for j, (k, blob, _) in enumerate(found):
+            ys, xs = np.nonzero(blob.mask)
+            uv0[j] = (blob.x0 + xs.mean() + 0.5, blob.y0 + ys.mean() + 0.5)
+            area[j] = blob.area
+            # Follow slow color changes (light, cast) with the blob's own hue.
+            win = hsv[blob.y0:blob.y0 + blob.mask.shape[0], blob.x0:blob.x0 + blob.mask.shape[1]]
+            hm = _circ_mean(win[:, :, 0][blob.mask])
             d_h = ((hm - self.hue[k] + HUE_UNITS / 2.0) % HUE_UNITS) - HUE_UNITS / 2.0
-            self.hue[k] = (self.hue[k] + self.config.hue_update_rate * d_h) % HUE_UNITS
-        return np.array([center_g[0], center_g[1], yaw]), float(conf), yaw_seen
+            self.hue[k] = (self.hue[k] + cfg.hue_update_rate * d_h) % HUE_UNITS
+        r_px = np.array([np.nan if r is None else r for _, _, r in found], dtype=np.float64)
+        unknown = np.isnan(r_px)
+        if unknown.any():
+            r_px[unknown] = self._plate_radius_px(uv0[unknown])
+        origin = self.cal.to_ground(uv0, self.plate_height_m)
+        unit = self.plate_radius_m / r_px  # metres per fit unit (about one image pixel)
+        exp_area = self.plate_fraction * math.pi * r_px**2
+        self._conf[ks] = np.minimum(area / exp_area, exp_area / np.maximum(area, 1.0))
+        self._frames_lost[ks] = 0
+        # Until a fit says better: the center lies ahead of the centroid along the last heading.
+        yaw = self._poses[ks, 2]
+        self._poses[ks, :2] = origin + self._centroid_offset_m * np.c_[np.cos(yaw), np.sin(yaw)]
+        fitted = np.zeros(n, dtype=bool)
+        if self.cue_half_width_m > 0.0:
+            w_px = self.cue_half_width_m / unit
+            reach = r_px + np.array([plate_centroid_offset(float(a), float(b))
+                                     for a, b in zip(r_px, w_px, strict=True)]) + cfg.fit_margin_px
+            half = int(math.ceil(float(reach.max()))) + 1
+            h_img, w_img = hsv.shape[:2]
+            grid = np.arange(-half, half + 1)
+            cu, cv_ = uv0[:, 0].astype(np.int64), uv0[:, 1].astype(np.int64)
+            xx, yy = np.broadcast_arrays(cu[:, None, None] + grid[None, None, :],
+                                         cv_[:, None, None] + grid[None, :, None])
+            inside = ((xx >= 0) & (xx < w_img) & (yy >= 0) & (yy < h_img)).reshape(n, -1)
+            sub = hsv[np.clip(yy, 0, h_img - 1), np.clip(xx, 0, w_img - 1)].reshape(n, -1, 3)
+            g = self.cal.to_ground(np.c_[xx.ravel() + 0.5, yy.ravel() + 0.5],
+                                   self.plate_height_m).reshape(n, -1, 2)
+            pts = (g - origin[:, None]) / unit[:, None, None]
+            dh = np.abs(sub[..., 0].astype(np.float32)
+                        - self.hue[ks][:, None].astype(np.float32)) % HUE_UNITS
+            # Pixels of another robot's plate (saturated, of another hue) take no part.
+            other = ((sub[..., 1] >= cfg.min_saturation) & (sub[..., 2] >= cfg.min_value)
+                     & (np.minimum(dh, HUE_UNITS - dh) > 2.0 * self._tol[ks][:, None]))
+            near = ((pts[..., 0] ** 2 + pts[..., 1] ** 2 < (reach * reach)[:, None])
+                    & inside & ~other)
+            counts = near.sum(axis=1)
+            use = counts >= 6
+            if use.any():
+                # Pack each robot's points to the front; keep as many columns as the most.
+                order = np.argsort(~near[use], axis=1, kind="stable")[:, :int(counts.max())]
+                pts_u = np.take_along_axis(pts[use], order[..., None], axis=1)
+                wt_u = np.take_along_axis(near[use], order, axis=1).astype(np.float64)
+                sub_u = np.take_along_axis(sub[use], order[..., None], axis=1)
+                # Chroma, max - min of R, G, B: high on the plate, low on white, grey, black.
+                chroma = sub_u[..., 1].astype(np.float64) * sub_u[..., 2] / 255.0
+                fits = fit_markers(pts_u, chroma, wt_u, np.zeros((int(use.sum()), 2)),
+                                   r_px[use], w_px[use], edge=cfg.fit_edge_px,
+                                   coarse_yaws=cfg.fit_coarse_yaws, iterations=cfg.fit_iterations,
+                                   second_start=cfg.fit_second_start)
+                for i, fit in zip(np.flatnonzero(use), fits, strict=True):
+                    if fit.ok:
+                        self._poses[ks[i]] = (*(origin[i] + fit.center * unit[i]), fit.yaw_rad)
+                        fitted[i] = True
+        self._conf[ks[~fitted]] *= 0.5  # heading not measured: the last one is kept
+        self._uv[ks] = self.cal.to_image(self._poses[ks, :2], self.plate_height_m)
 
     # ------------------------------------------------------------------ first frame
 
@@ -266,10 +518,7 @@ class Tracker:
         for r, b in assign.items():
             self.hue[r] = hues[b]
         self._update_tolerances()
-        for r, b in assign.items():
-            pose, _, yaw_seen = self._measure(blobs[b], hsv, r)
-            self._poses[r] = pose
-            self._frames_lost[r] = 0
+        self._measure(hsv, [(r, blobs[b], None) for r, b in sorted(assign.items())])
 
     # ------------------------------------------------------------------ per frame
 
@@ -298,30 +547,29 @@ class Tracker:
             raise ValueError(f"image must be (H, W, 3) uint8, got {image_rgb.shape} "
                              f"{image_rgb.dtype}")
         hsv = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV)
-        conf = np.zeros(self.n)
+        self._conf[:] = 0.0
         if not self._started:
             self._acquire_all(hsv)
             self._started = True
-            conf[self._frames_lost == 0] = 1.0
+            self._conf[self._frames_lost == 0] = 1.0
         else:
             radii = self._plate_radius_px(self._uv)
+            found: list[tuple[int, _Blob, float | None]] = []
             for k in range(self.n):
-                r_px: float | None = float(radii[k])
                 blob = None
                 if self._frames_lost[k] >= 0:
                     blob = self._find(hsv, k, full=False, r_px=float(radii[k]))
-                if blob is None:
-                    blob = self._find(hsv, k, full=True, r_px=float(radii[k]))
-                    r_px = None
+                    if blob is not None:
+                        found.append((k, blob, float(radii[k])))
+                        continue
+                blob = self._find(hsv, k, full=True, r_px=float(radii[k]))
                 if blob is None:
                     self._frames_lost[k] = max(1, self._frames_lost[k] + 1)
-                    continue
-                pose, c, _ = self._measure(blob, hsv, k, r_px)
-                self._poses[k] = pose
-                self._frames_lost[k] = 0
-                conf[k] = c
+                else:
+                    found.append((k, blob, None))
+            self._measure(hsv, found)
         lost = self._frames_lost != 0
-        conf[lost] = 0.0
+        conf = np.where(lost, 0.0, self._conf)
         return TrackResult(poses=self._poses.copy(), confidence=conf, lost=lost,
                            frames_lost=np.maximum(self._frames_lost, 0),
                            image_px=self._uv.copy())

@@ -34,13 +34,15 @@ def _trial_table(summary: dict[str, object]) -> str:
 
 
 def physical(out: Path, quiet: bool, view: str | None, seed: int, maze: Path = MAZE,
-             legs: int = 10) -> int:
+             legs: int = 10, json_lines: bool = False) -> int:
     from fleet import plots, runner
 
     args = ["--maze", str(maze), "--agents", "2", "--trials", str(legs), "--executor", "physical",
             "--seed", str(seed), "--out", str(out), "--fleet", "demo"]
     if quiet:
         args.append("--quiet")
+    elif json_lines:
+        args.append("--json")
     if view is not None:
         args += ["--view", view]
     rc = runner.cli_main(args)
@@ -48,11 +50,18 @@ def physical(out: Path, quiet: bool, view: str | None, seed: int, maze: Path = M
     if not summary_path.exists():
         return rc
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
-    print(_trial_table(summary))
     written = plots.make_figures(out, out / "figures")
-    print("results: " + ", ".join(str(out / n) for n in ("legs.csv", "summary.json")))
-    print("figures: " + ", ".join(str(p) for p in written))
     camera = out / "camera"
+    results = [str(out / n) for n in ("legs.csv", "summary.json")]
+    figures = [str(p) for p in written]
+    if json_lines:  # machine-readable to the end
+        print(json.dumps({"event": "results", "trials": summary.get("trials"),
+                          "results": results, "figures": figures,
+                          "camera": str(camera) if camera.exists() else None}), flush=True)
+        return rc
+    print(_trial_table(summary))
+    print("results: " + ", ".join(results))
+    print("figures: " + ", ".join(figures))
     if camera.exists():
         print(f"camera frames and animation: {camera} (camera_overlay.png, frame_*.png, run.gif)")
     return rc
@@ -72,10 +81,13 @@ def cli_main(argv: list[str]) -> int:
                    help="physical: legs per agent (default 10: 5 trials out and back)")
     p.add_argument("--view", default=None, metavar="HOST:PORT",
                    help="physical: serve the live web view, e.g. 127.0.0.1:8080")
-    p.add_argument("--quiet", action="store_true")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--quiet", action="store_true", help="no progress")
+    out.add_argument("--json", action="store_true",
+                     help="physical: progress and results as JSON lines on stdout")
     a = p.parse_args(argv)
     if not a.in_process:
-        return physical(Path(a.out), a.quiet, a.view, a.seed, Path(a.maze), a.trials)
+        return physical(Path(a.out), a.quiet, a.view, a.seed, Path(a.maze), a.trials, a.json)
     args = ["--maze", str(MAZE), "--agents", "1,2", "--trials", "10", "--runs", str(a.runs),
             "--out", a.out, "--seed", str(a.seed)]
     if a.quiet:

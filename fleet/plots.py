@@ -557,6 +557,28 @@ def _build_camera_overlay(image_rgb: np.ndarray,
     return fig
 
 
+#: A physical run's recorded camera frame, grid lines and tracked poses (``OUT/camera/``).
+OVERLAY_DATA = "overlay.npz"
+OVERLAY_TITLE = "Maze superimposed on the camera image, tracked poses (seed1 Fig. 3)"
+
+
+def _load_overlay(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            image, lines, poses = (np.asarray(z[k]) for k in ("image", "grid_lines_px",
+                                                                "poses_px"))
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"dynafleet plot: skipping {path}: {exc}", file=sys.stderr)
+        return None
+    if (image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8
+            or lines.ndim != 3 or lines.shape[1:] != (2, 2) or poses.ndim != 2
+            or poses.shape[1] != 3 or not np.isfinite(lines).all()
+            or not np.isfinite(poses).all()):
+        print(f"dynafleet plot: skipping {path}: unexpected shapes", file=sys.stderr)
+        return None
+    return image, lines, poses
+
+
 def plot_camera_overlay(image_rgb: np.ndarray,
                         grid_lines_px: Sequence[tuple[tuple[float, float], tuple[float, float]]],
                         poses_px: np.ndarray, labels: Sequence[str] | None, path: str | Path,
@@ -710,6 +732,15 @@ def make_figures(run_dir: str | Path, out_dir: str | Path | None = None,
                 t["goal"], t["start"], out / f"symmetric_{stem}",
                 suptitle=f"{name}, agent 0: policy before and after the symmetric transform "
                          f"(seed1 Fig. 1)", formats=formats, dpi=dpi)
+
+    overlay = _load_overlay(run / "camera" / OVERLAY_DATA) \
+        if (run / "camera" / OVERLAY_DATA).is_file() else None
+    if overlay is not None:  # a physical run: seed1 Figure 3 from the recorded frame
+        image, lines, poses = overlay
+        written += plot_camera_overlay(
+            image, [((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))) for a, b in lines],
+            poses, [f"robot {k}" for k in range(len(poses))], out / "camera_overlay", formats,
+            dpi=dpi, title=OVERLAY_TITLE)
 
     singles: list[dict[str, Any]] = []
     multis: list[dict[str, Any]] = []

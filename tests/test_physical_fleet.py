@@ -209,26 +209,38 @@ def test_send_estop_without_central_is_not_confirmed() -> None:
 
 
 def test_demo_runs_the_physical_fleet(tmp_path: Path) -> None:
-    """``dynafleet demo`` (what ``make demo`` runs), on a small maze and 2 legs: the physical
-    fleet of 2 agents, then the trial table, results, figures, camera frames and animation."""
+    """``dynafleet demo`` (what ``make demo`` runs), on a small maze and 2 legs, with JSON lines:
+    the physical fleet of 2 agents with progress, then results, figures, camera frames and the
+    animation."""
+    from fleet.demo import _trial_table
+
     maze = tmp_path / "two.maze"
     maze.write_text(TWO)
     out = tmp_path / "demo"
     proc = subprocess.run([sys.executable, "-m", "fleet.cli", "demo", "--out", str(out),
-                           "--maze", str(maze), "--trials", "2", "--seed", "3", "--quiet"],
+                           "--maze", str(maze), "--trials", "2", "--seed", "3", "--json"],
                           capture_output=True, text=True, cwd=str(REPO), timeout=200)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "trial  mean steps per leg" in proc.stdout
+    events = [json.loads(line) for line in proc.stdout.splitlines()]  # every line is JSON
+    kinds = [e["event"] for e in events]
+    assert kinds[0] == "start" and "progress" in kinds and kinds[-2:] == ["done", "results"]
+    res = events[-1]
+    figures = {Path(f).name for f in res["figures"]}
+    assert {"steps_per_trial.png", "camera_overlay.png",
+            "policy_fleet-default-loss0_agent0.png", "policy_fleet-default-loss0_agent1.png",
+            "symmetric_fleet-default-loss0_agent0.png"} <= figures
+    for f in res["figures"]:
+        assert Path(f).stat().st_size > 1000
     summary = json.loads((out / "summary.json").read_text())
     assert summary["executor"] == "physical" and summary["agents_finished"] == 2
-    assert (out / "legs.csv").read_text().count("\n") == 1 + 2 * 2  # header + 2 agents x 2 legs
-    assert (out / "figures" / "steps_per_trial.png").stat().st_size > 1000
-    for k in range(2):  # the agents' tables, in the experiment's format, and their figures
+    assert res["trials"] == summary["trials"] and len(summary["trials"]) == 1
+    assert (out / "legs.csv").read_text().count("\n") == 1 + 2 * 2  # header + 2 x 2 legs
+    for k in range(2):  # the agents' tables, in the experiment's format
         assert (out / "tables" / f"fleet-default-loss0_agent{k}.npz").exists()
-        assert (out / "figures" / f"policy_fleet-default-loss0_agent{k}.png").exists()
-    assert (out / "figures" / "symmetric_fleet-default-loss0_agent0.png").exists()
     assert (out / "camera" / "run.gif").stat().st_size > 1000
     assert list((out / "camera").glob("frame_*.png"))
+    table = _trial_table(summary).splitlines()  # what the terminal shows without --json
+    assert table[0].startswith("trial") and table[1].split()[0] == "1"
 
 
 def _last_journal_cell(path: Path, agent: int) -> tuple[int, int] | None:

@@ -236,6 +236,12 @@ def _write_run(run: Path) -> None:
     np.savez(run / "tables" / "cooperative_2_agent0.npz", **common, **first)
     np.savez(run / "tables" / "cooperative_2_agent1.npz", **common)
     np.savez(run / "tables" / "broken_agent0.npz", w=w)  # skipped with a warning
+    # A physical run's recorded camera frame (central/physical/recorder.py writes it).
+    (run / "camera").mkdir()
+    img = np.full((120, 160, 3), 200, dtype=np.uint8)
+    lines = np.array([[[10.0 + 20 * i, 10.0], [10.0 + 20 * i, 110.0]] for i in range(8)])
+    np.savez(run / "camera" / plots.OVERLAY_DATA, image=img, grid_lines_px=lines,
+             poses_px=np.array([[50.0, 60.0, 0.3], [100.0, 40.0, 2.0]]))
 
 
 def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -251,7 +257,7 @@ def test_cli_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     expected = {"steps_per_trial", "sweep_loss", "first_goal_entry",
                 "policy_symmetric_agent0", "policy_cooperative_2_agent0",
                 "policy_cooperative_2_agent1", "symmetric_symmetric_agent0",
-                "symmetric_cooperative_2_agent0"}
+                "symmetric_cooperative_2_agent0", "camera_overlay"}
     assert names == {f"{n}.{ext}" for n in expected for ext in ("png", "svg")}
     assert "sweep_planning.png" not in names  # every configuration has planning = 100
     for p in printed:

@@ -81,11 +81,16 @@ class FrameRecorder:
         if executor is not None and self.last_raw is not None and self.last_poses_px is not None:
             from fleet import plots
 
+            lines = self.grid_lines_px(executor)
+            # The figure's data, so that `dynafleet plot` can draw it again without a fleet.
+            np.savez_compressed(self.out / plots.OVERLAY_DATA, image=self.last_raw,
+                                grid_lines_px=np.asarray(lines, dtype=float).reshape(-1, 2, 2),
+                                poses_px=np.asarray(self.last_poses_px, dtype=float))
+            written.append(self.out / plots.OVERLAY_DATA)
             written += plots.plot_camera_overlay(
-                self.last_raw, self.grid_lines_px(executor), self.last_poses_px,
+                self.last_raw, lines, self.last_poses_px,
                 [f"robot {k}" for k in range(len(self.last_poses_px))],
-                self.out / "camera_overlay.png",
-                title="Maze superimposed on the camera image, tracked poses (seed1 Fig. 3)")
+                self.out / "camera_overlay.png", title=plots.OVERLAY_TITLE)
         try:
             from PIL import Image
         except ImportError:

@@ -42,6 +42,7 @@ from fleet.transport import (
     client_config,
     free_port,
     router_config,
+    stop_on_signals,
     tcp_endpoint,
     undeclare_all,
 )
@@ -608,9 +609,7 @@ def serve_router(endpoint: str, config_file: str | None = None,
     """A bare embedded router until SIGTERM/SIGINT (for multi-host and network-fault setups)."""
     import zenoh
 
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda s, f: stop.set())
+    stop = stop_on_signals()
     with zenoh.open(router_config([check_endpoint(endpoint)], config_file, lease_ms)):
         print(f"router listening on {endpoint}", flush=True)
         stop.wait()

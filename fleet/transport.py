@@ -258,6 +258,12 @@ def stop_on_signals(stop: threading.Event | None = None, install: bool = True
 
     With ``install``, SIGUSR1 also writes the stack of every thread to stderr (the process's
     log), so a process that does not stop can be asked where it is (``kill -USR1 PID``).
+
+    The handler never sets the event itself: Python runs a signal handler in the main thread
+    between two bytecodes, also inside ``event.wait()`` while that holds the event's internal
+    lock, and ``event.set()`` there takes the same lock: the process would hang for ever (it
+    did, about one stop in twenty, in central's ``stop.wait(0.002)``). A short-lived thread
+    sets it instead.
     """
     import faulthandler
     import signal
@@ -266,8 +272,10 @@ def stop_on_signals(stop: threading.Event | None = None, install: bool = True
     if install:
         faulthandler.register(signal.SIGUSR1, all_threads=True)
         watch_parent(event)
+
         def on_signal(signum: int, frame: object) -> None:
-            event.set()
+            threading.Thread(target=event.set, name="stop-signal", daemon=True).start()
+
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
     return event

@@ -99,3 +99,34 @@ def test_lossy_link_duplicates_and_delays() -> None:
     link.close()
     assert sorted(got) == sorted([bytes([i]) for i in range(10)] * 2)
     assert link.counters()["duplicated"] == 10 and link.counters()["delayed"] == 20
+
+
+def test_stop_signal_handler_never_blocks_on_the_event_lock() -> None:
+    """SIGTERM arriving while the main thread is inside ``stop.wait()`` (which holds the event's
+    internal lock): the handler must return at once and the event be set right after. Setting
+    the event in the handler itself deadlocked central about one stop in twenty."""
+    import faulthandler
+    import signal
+    import threading
+
+    from fleet.transport import stop_on_signals
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        stop = stop_on_signals(install=True)
+        handler = signal.getsignal(signal.SIGTERM)
+        assert callable(handler)
+        returned = threading.Event()
+
+        def deliver() -> None:
+            with stop._cond:  # type: ignore[attr-defined]  # held as inside stop.wait()
+                handler(signal.SIGTERM, None)
+                returned.set()
+
+        threading.Thread(target=deliver, daemon=True).start()
+        assert returned.wait(5.0), "the signal handler blocked on the event's lock"
+        assert stop.wait(5.0)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        faulthandler.unregister(signal.SIGUSR1)

@@ -738,7 +738,7 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
 
     import zenoh
 
-    from central.physical.control import drive_config
+    from central.physical.control import drive_config, max_safe_cruise_rad_s
     from central.physical.executor import PhysicalExecutor
     from central.physical.radio import control_rate_hz
     from central.physical.zenoh_source import WorldUnavailable, ZenohWorld
@@ -758,11 +758,17 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
             period = 1.0 / hz
             if config.link == "radio":
                 period = max(period, 1.0 / control_rate_hz(src.n_robots))
+            cruise = min(config.cruise_wheel_rad_s,
+                         max_safe_cruise_rad_s(src.frame.cell_size_m, period, WHEEL_RADIUS_M))
+            if cruise < config.cruise_wheel_rad_s:
+                print(f"central: cruise {config.cruise_wheel_rad_s:g} rad/s is too fast for a "
+                      f"command every {period:.3f} s (link {config.link}, {src.n_robots} "
+                      f"robots): driving at {cruise:.2f} rad/s", flush=True)
             ex = PhysicalExecutor(
                 typing.cast(World, src), src.n_robots, src.frame.cell_size_m,
                 rank=rank_for(config.preset, src.n_robots), link=config.link,
                 camera_rate_hz=hz,
-                controller=drive_config(config.cruise_wheel_rad_s, period, WHEEL_RADIUS_M))
+                controller=drive_config(cruise, period, WHEEL_RADIUS_M))
             service = PhysicalStepService(ex, config.agents, config.journal)
             node = PhysicalCentralNode(config, session, service)
             recorder = None

@@ -1,6 +1,7 @@
 """Regenerate the README's figures in docs/figures/ from the results of ``docs/results.sh``.
 
-Usage: ``.venv/bin/python docs/figures.py [RESULTS_DIR]`` (default ``runs/results``).
+Usage: ``.venv/bin/python docs/figures.py [RESULTS_DIR [DEMO_DIR]]`` (defaults ``runs/results``
+and ``runs/demo``, the output of ``make demo``: the physical run's camera overlay, seed1 Fig. 3).
 """
 
 from __future__ import annotations
@@ -20,7 +21,18 @@ KEEP = ("steps_per_trial.png", "first_goal_entry.png", "symmetric_agents_1_agent
 
 def main(argv: list[str]) -> int:
     results = Path(argv[0] if argv else "runs/results")
+    demo = Path(argv[1] if len(argv) > 1 else "runs/demo")
     DOCS.mkdir(exist_ok=True)
+    if (demo / "summary.json").exists():
+        with tempfile.TemporaryDirectory() as tmp:
+            written = plots.make_figures(demo, Path(tmp))
+            for p in written:
+                if p.name == "camera_overlay.png":
+                    shutil.copy(p, DOCS / "camera_overlay.png")
+    if not (results / "coop_default" / "summary.json").exists():
+        print(f"no {results}/coop_default (bash docs/results.sh {results}): the experiment "
+              f"figures were not remade", file=sys.stderr)
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         plots.make_figures(results / "coop_default", Path(tmp))
         for name in KEEP:

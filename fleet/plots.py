@@ -559,24 +559,26 @@ def _build_camera_overlay(image_rgb: np.ndarray,
 
 #: A physical run's recorded camera frame, grid lines and tracked poses (``OUT/camera/``).
 OVERLAY_DATA = "overlay.npz"
-OVERLAY_TITLE = "Maze superimposed on the camera image, tracked poses (seed1 Fig. 3)"
+OVERLAY_TITLE = "maze grid and tracked poses (seed1 Fig. 3)"
 
 
-def _load_overlay(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def _load_overlay(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]] | None:
     try:
         with np.load(path, allow_pickle=False) as z:
             image, lines, poses = (np.asarray(z[k]) for k in ("image", "grid_lines_px",
                                                                 "poses_px"))
+            robots = (np.asarray(z["robots"]).astype(int).tolist() if "robots" in z.files
+                      else list(range(len(poses))))
     except (OSError, ValueError, KeyError) as exc:
         print(f"dynafleet plot: skipping {path}: {exc}", file=sys.stderr)
         return None
     if (image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8
             or lines.ndim != 3 or lines.shape[1:] != (2, 2) or poses.ndim != 2
             or poses.shape[1] != 3 or not np.isfinite(lines).all()
-            or not np.isfinite(poses).all()):
+            or not np.isfinite(poses).all() or len(robots) != len(poses)):
         print(f"dynafleet plot: skipping {path}: unexpected shapes", file=sys.stderr)
         return None
-    return image, lines, poses
+    return image, lines, poses, [f"robot {k}" for k in robots]
 
 
 def plot_camera_overlay(image_rgb: np.ndarray,
@@ -736,10 +738,15 @@ def make_figures(run_dir: str | Path, out_dir: str | Path | None = None,
     overlay = _load_overlay(run / "camera" / OVERLAY_DATA) \
         if (run / "camera" / OVERLAY_DATA).is_file() else None
     if overlay is not None:  # a physical run: seed1 Figure 3 from the recorded frame
-        image, lines, poses = overlay
+        image, lines, poses, labels = overlay
+        scale = max(1, -(-480 // image.shape[1]))  # a small camera image is drawn larger
+        if scale > 1:
+            image = np.repeat(np.repeat(image, scale, axis=0), scale, axis=1)
+            lines = (lines + 0.5) * scale - 0.5  # pixel centers stay pixel centers
+            poses = np.column_stack([(poses[:, :2] + 0.5) * scale - 0.5, poses[:, 2]])
         written += plot_camera_overlay(
             image, [((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))) for a, b in lines],
-            poses, [f"robot {k}" for k in range(len(poses))], out / "camera_overlay", formats,
+            poses, labels, out / "camera_overlay", formats,
             dpi=dpi, title=OVERLAY_TITLE)
 
     singles: list[dict[str, Any]] = []

@@ -13,6 +13,7 @@ from central.physical.control import (
     ControllerConfig,
     HeadingPositionController,
     drive_config,
+    max_safe_cruise_rad_s,
     min_stop_radius_m,
 )
 from fleet.maze import load_maze, shortest_path
@@ -110,6 +111,10 @@ def test_drive_config_stop_radius_is_safe_for_speed_and_period() -> None:
     assert fast.stop_radius_m == pytest.approx(1.25 * min_stop_radius_m(0.4, 0.1))
     with pytest.raises(ValueError, match="cruise_wheel_rad_s"):
         drive_config(0.0, 0.1, 0.025)
+    # 16 robots on the 1200 bit/s radio: a command every 0.73 s allows about 4.2 rad/s.
+    slowest = max_safe_cruise_rad_s(0.25, 1 / 1.364, 0.025)
+    assert 4.0 < slowest < 4.5
+    assert drive_config(slowest, 1 / 1.364, 0.025).stop_radius_m < 0.3 * 0.25
     with pytest.raises(ValueError, match="max_turn_wheel_rad_s"):
         ControllerConfig(max_turn_wheel_rad_s=-1.0)
 

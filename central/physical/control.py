@@ -74,6 +74,15 @@ class ControllerConfig:
                 raise ValueError(f"{name} must be >= 0 and finite, got {v}")
 
 
+def max_safe_cruise_rad_s(cell_size_m: float, command_period_s: float,
+                          wheel_radius_m: float) -> float:
+    """The fastest cruise whose :func:`drive_config` stop radius stays within a cell's bounds
+    (under 0.3 of the cell, what :class:`~central.physical.executor.PhysicalExecutor` accepts):
+    a slow radio link (many robots sharing it) means commands seldom, so slower driving."""
+    v = 0.29 * cell_size_m / (1.25 * 0.75 * command_period_s)
+    return v / wheel_radius_m
+
+
 def drive_config(cruise_wheel_rad_s: float, command_period_s: float,
                  wheel_radius_m: float) -> ControllerConfig:
     """Central's controller for a cruise speed and a command period.

@@ -35,6 +35,8 @@ class FrameRecorder:
         self.frames: list[np.ndarray] = []
         self._seen = -1
         self.last_raw: np.ndarray | None = None
+        #: The robots on the floor in the last recorded frame, and their poses in pixels.
+        self.last_robots = np.zeros(0, dtype=int)
         self.last_poses_px: np.ndarray | None = None
 
     def maybe_record(self, executor: Any) -> bool:
@@ -64,7 +66,9 @@ class FrameRecorder:
     def annotate(self, image_rgb: np.ndarray, executor: Any) -> np.ndarray:
         img, poses = annotate_frame(image_rgb, executor)
         self.last_raw = np.ascontiguousarray(image_rgb).copy()
-        self.last_poses_px = poses
+        lifted: set[int] = getattr(executor, "lifted", set())
+        self.last_robots = np.array([k for k in range(len(poses)) if k not in lifted], dtype=int)
+        self.last_poses_px = poses[self.last_robots]
         return img
 
     def write(self, executor: Any | None = None) -> list[Path]:
@@ -85,11 +89,12 @@ class FrameRecorder:
             # The figure's data, so that `dynafleet plot` can draw it again without a fleet.
             np.savez_compressed(self.out / plots.OVERLAY_DATA, image=self.last_raw,
                                 grid_lines_px=np.asarray(lines, dtype=float).reshape(-1, 2, 2),
-                                poses_px=np.asarray(self.last_poses_px, dtype=float))
+                                poses_px=np.asarray(self.last_poses_px, dtype=float),
+                                robots=self.last_robots)
             written.append(self.out / plots.OVERLAY_DATA)
             written += plots.plot_camera_overlay(
                 self.last_raw, lines, self.last_poses_px,
-                [f"robot {k}" for k in range(len(self.last_poses_px))],
+                [f"robot {k}" for k in self.last_robots],
                 self.out / "camera_overlay.png", title=plots.OVERLAY_TITLE)
         try:
             from PIL import Image
@@ -163,7 +168,10 @@ def annotate_frame(image_rgb: np.ndarray, executor: Any) -> tuple[np.ndarray, np
     lost = np.asarray(executor.loop.lost, dtype=bool)
     ground = np.asarray(executor.poses(), dtype=float)[:, :2]
     rim = cal.to_image(ground + np.array([0.05, 0.0]))  # a robot is 10 cm across
+    lifted: set[int] = getattr(executor, "lifted", set())
     for k, (u, v, th) in enumerate(poses):
+        if k in lifted:
+            continue  # off the floor: nothing to see
         radius = max(4, int(np.hypot(rim[k, 0] - u, rim[k, 1] - v) * scale))
         color = (128, 128, 128) if lost[k] else _COLORS_BGR[k % len(_COLORS_BGR)]
         cu, cv = int(u * scale), int(v * scale)

@@ -17,6 +17,8 @@ import numpy as np
 from fleet.grid import DELTAS, Cell
 
 FREE_CH, OBSTACLE_CH, GOAL_CH, START_CH = ".", "#", "G", "S"
+#: ``dynafleet maze generate`` writes at most this many starts (the physical world's robots).
+MAX_GENERATED_AGENTS = 16
 MAX_SIDE = 1000
 
 
@@ -213,15 +215,17 @@ def generate_maze(rows: int, cols: int, density: float, agents: int,
         raise MazeError(f"rows and cols must be in 1..{MAX_SIDE}, got {rows}x{cols}")
     if not 0.0 <= density < 1.0:
         raise MazeError(f"density must be in [0, 1), got {density}")
-    if not 1 <= agents <= 10:
-        raise MazeError(f"agents must be in 1..10, got {agents}")
+    if not 1 <= agents <= MAX_GENERATED_AGENTS:
+        raise MazeError(f"agents must be in 1..{MAX_GENERATED_AGENTS}, got {agents}")
     if agents + 1 > rows * cols:
         raise MazeError(f"a {rows}x{cols} maze has no room for {agents} starts and a goal")
     goal = (rows - 1, cols - 1)
     # Starts fill the cells nearest the top-left corner, in order of (row + col, row).
     order = sorted(((r, c) for r in range(rows) for c in range(cols) if (r, c) != goal),
                    key=lambda rc: (rc[0] + rc[1], rc[0]))
-    starts = tuple(order[:agents])
+    # Agents 0-9 are written as digits, the others as ``S`` (numbered in reading order when
+    # read back): their starts go in reading order, so the text reads back as the same maze.
+    starts = tuple(order[:min(agents, 10)]) + tuple(sorted(order[10:agents]))
     keep = np.zeros((rows, cols), dtype=bool)
     keep[goal] = True
     for s in starts:

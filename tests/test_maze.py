@@ -74,6 +74,16 @@ def test_generate_is_seeded_and_solvable():
     assert parse_maze(a.to_text()) == a
 
 
+def test_generate_sixteen_starts_reads_back_as_the_same_maze():
+    """Agents 10-15 are written as ``S`` (the physical world has up to 16 robots)."""
+    a = generate_maze(8, 8, 0.1, 16, np.random.default_rng(5))
+    text = a.to_text()
+    assert len(a.starts) == 16 and text.count("S") == 6
+    assert parse_maze(text) == a
+    with pytest.raises(MazeError, match="agents must be in 1..16"):
+        generate_maze(8, 8, 0.1, 17, np.random.default_rng(5))
+
+
 def test_generate_rejects_bad_values():
     with pytest.raises(MazeError, match="density"):
         generate_maze(5, 5, 1.5, 1, np.random.default_rng(0))

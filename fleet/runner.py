@@ -585,9 +585,19 @@ def cli_main(argv: list[str]) -> int:
                    help="serve a live web view of the fleet, e.g. 127.0.0.1:8080")
     p.add_argument("--view-remote", action="store_true",
                    help="allow --view on a non-loopback address")
+    p.add_argument("--localization", default="camera", choices=["camera", "odometry"],
+                   help="physical: camera tracking by central, or seed2's wheel odometry")
+    p.add_argument("--sensing", default="camera", choices=["camera", "sonar"],
+                   help="physical: the cell ahead from the camera, or seed2's sonar")
+    p.add_argument("--drift", type=float, default=0.005,
+                   help="odometry: wheel-radius error (0: exact dead reckoning)")
+    p.add_argument("--rehome", default="sonar", choices=["sonar", "every"],
+                   help="odometry: re-home when sonar sees the drift, or every 3 trials")
     a = p.parse_args(argv)
     if not Path(a.maze).exists():
         raise MazeError(f"{a.maze}: no such maze file")
+    if (a.localization, a.sensing) != ("camera", "camera"):
+        return _seed2_mode(a)
     try:
         config = RunConfig(
             maze=Path(a.maze), agents=a.agents, trials=a.trials, out=Path(a.out),
@@ -602,6 +612,30 @@ def cli_main(argv: list[str]) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     return main(config)
+
+
+def _seed2_mode(a: Any) -> int:
+    """``--localization odometry --sensing sonar``: seed2's single robot (SPEC §7)."""
+    from central.physical.seed2 import Seed2Config, Seed2RunConfig, drift_config, run_to_dir
+    from fleet.cli import UsageError
+
+    if (a.localization, a.sensing) != ("odometry", "sonar"):
+        raise UsageError("seed2's mode is --localization odometry --sensing sonar together "
+                         f"(got --localization {a.localization} --sensing {a.sensing})")
+    if a.executor != "physical" or a.agents != 1:
+        raise UsageError("--localization odometry --sensing sonar needs --executor physical "
+                         "and --agents 1 (seed2's single robot)")
+    if a.view is not None or a.json:
+        raise UsageError("seed2's mode runs in one process: no --view, no --json")
+    lc = learner_config(a.preset, 50 if a.planning is None else a.planning, a.merge,
+                        a.share_free).with_(symmetric=False)  # seed2: 50 steps, no symmetry
+    try:
+        cfg = Seed2RunConfig(legs=a.trials, seed=a.seed, learner=lc,
+                             executor=Seed2Config(odometry=drift_config(a.drift),
+                                                  rehome=a.rehome))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return run_to_dir(Path(a.maze), Path(a.out), cfg, quiet=a.quiet)
 
 
 def serve_router(endpoint: str, config_file: str | None = None,

@@ -176,3 +176,35 @@ def test_rehome_every_k_trials() -> None:
                                                               rehome_every_trials=1)))
     # The last trial's drive home is not waited for: 2 re-homings for 3 trials.
     assert run.stats.rehomes == 2 and not run.stats.drift_estimates_m
+
+
+def test_command_line_mode_writes_the_fleet_results(tmp_path: Path) -> None:
+    """``dynafleet run --executor physical --localization odometry --sensing sonar``: seed2's
+    robot with drift from the command line, the fleet's result files, the report, the plots."""
+    import json
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "s2"
+    base = [sys.executable, "-m", "fleet.cli", "run", "--executor", "physical", "--maze",
+            str(root / "mazes" / "seed2_fig2.maze"), "--trials", "3", "--seed", "1"]
+    proc = subprocess.run([*base, "--agents", "1", "--localization", "odometry", "--sensing",
+                           "sonar", "--drift", "0.005", "--out", str(out)],
+                          capture_output=True, text=True, cwd=root, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "TRIAL 3" in proc.stdout and "re-homings" in proc.stdout
+    assert (out / "report.txt").read_text() in proc.stdout
+    assert (out / "legs.csv").read_text().count("\n") == 1 + 3
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["localization"] == "odometry" and summary["agents_finished"] == 1
+    assert summary["learner"]["planning"] == 50 and not summary["learner"]["symmetric"]
+    plot = subprocess.run([sys.executable, "-m", "fleet.cli", "plot", str(out)],
+                          capture_output=True, text=True, cwd=root, timeout=120)
+    assert plot.returncode == 0 and "policy_seed2-odometry-sonar_agent0.png" in plot.stdout
+    for extra, message in ((["--agents", "2", "--localization", "odometry", "--sensing",
+                             "sonar"], "--agents 1"),
+                           (["--agents", "1", "--localization", "odometry"], "together")):
+        bad = subprocess.run([*base, *extra, "--out", str(tmp_path / "x")], capture_output=True,
+                             text=True, cwd=root, timeout=120)
+        assert bad.returncode == 2 and message in bad.stderr, bad.stderr

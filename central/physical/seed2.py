@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -499,3 +500,59 @@ def run_seed2(maze: Maze, config: Seed2RunConfig | None = None) -> Seed2Run:
                                   zip(st.drift_estimates_m, st.true_drift_m, strict=True))
                        + "\n")
     return Seed2Run(agent, drive, st, report)
+
+
+def drift_config(drift: float) -> OdometryConfig:
+    """``--drift F``: the assumed left wheel radius off by ``F``, the right by ``1.2 F`` (the
+    robot veers), encoder noise ``0.4 F`` rad per sqrt(rad); 0 is exact dead reckoning."""
+    if not (math.isfinite(drift) and 0.0 <= drift < 0.4):
+        raise ValueError(f"drift must be in [0, 0.4), got {drift}")
+    return OdometryConfig(left_radius_bias=drift, right_radius_bias=1.2 * drift,
+                          noise_rad_per_sqrt_rad=0.4 * drift)
+
+
+def run_to_dir(maze_path: Path, out: Path, config: Seed2RunConfig, quiet: bool = False) -> int:
+    """``dynafleet run --executor physical --localization odometry --sensing sonar``.
+
+    seed2's robot carries its own computer (seed2 §3), so this mode runs in one process: the
+    pybullet world with raised obstacles, odometry, sonar and the learner. It writes the fleet's
+    results (``legs.csv``, ``summary.json`` in the experiment's format, ``tables/``) and seed2's
+    per-trial report (``report.txt``, also printed); 0 when every leg finished.
+    """
+    from fleet import results
+    from fleet.maze import load_maze, shortest_path_length
+
+    maze = load_maze(maze_path)
+    run = run_seed2(maze, config)
+    out.mkdir(parents=True, exist_ok=True)
+    label = "seed2-odometry-sonar"
+    d = shortest_path_length(maze, maze.starts[0])
+    rows = results.leg_rows(label, 1, 0, 0, run.drive.legs[0], d, d)
+    results.write_legs_csv(out / "legs.csv", rows)
+    lc = config.learner
+    stats = results.summarize_config(rows, config.legs, lc.symmetric, 1, 1)
+    st = run.stats
+    summary: dict[str, object] = dict(stats)
+    summary["configurations"] = [{"label": label, "params": {"agents": 1, **lc.to_dict()},
+                                  **stats}]
+    summary.update({"format": 1, "config": label, "maze": str(maze_path),
+                    "executor": "physical", "localization": "odometry", "sensing": "sonar",
+                    "seed": config.seed, "runs": 1, "agents_finished": int(not any(
+                        run.drive.unfinished)), "learner": lc.to_dict(),
+                    "sim_time_s": run.drive.sim_time_s,
+                    "robot": {"motions": st.motions, "home_motions": st.home_motions,
+                              "sonar_obstacles": st.sonar_obstacles, "rehomes": st.rehomes,
+                              "timeouts": st.timeouts,
+                              "drift_estimates_m": list(st.drift_estimates_m),
+                              "true_drift_m": list(st.true_drift_m)}})
+    results.write_summary(out / "summary.json", summary)
+    a = run.agent
+    (out / "tables").mkdir(exist_ok=True)
+    results.write_tables(out / "tables" / f"{results.slug(label)}_agent0.npz",
+                         a.evaluation().copy(), a.policy().copy(), a.world_model(),
+                         a.goal_cell, a.cell_of(a.start), a.first_goal_snapshot)
+    (out / "report.txt").write_text(run.report, encoding="utf-8")
+    if not quiet:
+        print(run.report, end="", flush=True)
+        print(f"results in {out}", flush=True)
+    return 0 if not any(run.drive.unfinished) else 1

@@ -653,9 +653,10 @@ class PhysicalStepService(StepService):
                 with self.lock:
                     self._inflight.pop(k, None)
         # Immediate answers (obstacle, robot ahead) first, without moving time; a camera frame
-        # only when a robot is moving: an obstacle answer never waits for a frame.
+        # only when a robot is moving or the fleet is held by an emergency stop (time goes on,
+        # the robots stay still): an obstacle answer never waits for a frame.
         results = ex.advance(0.0)
-        if dt_s > 0.0 and ex.moving:
+        if dt_s > 0.0 and (ex.moving or ex.estopped):
             results += ex.advance(dt_s)
         out: list[tuple[Any, bytes]] = []
         with self.lock:

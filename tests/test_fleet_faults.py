@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import json
 import signal
-import time
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import wait_until
 
 from fleet import runner
 from fleet.agent_process import read_checkpoint
@@ -21,15 +21,6 @@ from fleet.agent_process import read_checkpoint
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"
 pytestmark = pytest.mark.timeout(240)
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 @pytest.fixture
@@ -86,15 +77,15 @@ def test_kill_agent_others_finish_resume_continues(
     fleet = make_fleet(agents=2, trials=4, seed=4, checkpoint_every=10, grace_s=0.5)
     fleet.start()
     ckpt = fleet.checkpoint_path(1)
-    wait_for(lambda: ckpt.exists() and 1 in fleet.progress
-             and fleet.progress[1].total_steps >= 40, 60, "agent 1 to checkpoint")
+    wait_until(lambda: ckpt.exists() and 1 in fleet.progress
+               and fleet.progress[1].total_steps >= 40, 60, "agent 1 to checkpoint")
     fleet.signal_agent(1, signal.SIGKILL)
     fleet.wait_agents(10, agents=[1])
 
     def freed() -> bool:
         st = fleet.status(1.0)
         return st is not None and not st.agents[1]["on_floor"] and st.agents[1]["freed"] >= 1
-    wait_for(freed, 20, "central to free the dead agent's cell")
+    wait_until(freed, 20, "central to free the dead agent's cell")
     assert fleet.wait_agents(150, agents=[0]) == {0: 0}  # the other one finished alone
     saved = read_checkpoint(ckpt)
     before = saved["learner"]["completed"]
@@ -115,13 +106,13 @@ def test_central_restart_agents_pause_and_resume(
         make_fleet: Callable[..., runner.Fleet]) -> None:
     fleet = make_fleet(agents=2, trials=2, seed=6)
     fleet.start()
-    wait_for(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
-                         for k in (0, 1)), 60, "both agents to make progress")
+    wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
+                           for k in (0, 1)), 60, "both agents to make progress")
     fleet.signal_central(signal.SIGKILL)
     assert fleet.central is not None
     fleet.central.wait(10)
-    wait_for(lambda: all(fleet.progress[k].paused for k in (0, 1)), 20,
-             "agents to pause without central")
+    wait_until(lambda: all(fleet.progress[k].paused for k in (0, 1)), 20,
+               "agents to pause without central")
     fleet.start_central()  # replays its journal
     assert fleet.wait_agents(150) == {0: 0, 1: 0}
     st = fleet.status()
@@ -178,7 +169,7 @@ def test_fleet_stops_when_the_runner_is_killed(tmp_path: Path) -> None:
         assert len(kids) == 2, kids  # central and one agent
         proc.kill()
         proc.wait(10)
-        wait_for(lambda: not any(_alive(k) for k in kids), 30.0, "the children to stop")
+        wait_until(lambda: not any(_alive(k) for k in kids), 30.0, "the children to stop")
     finally:
         if proc.poll() is None:
             proc.kill()

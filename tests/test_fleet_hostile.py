@@ -10,9 +10,8 @@ from __future__ import annotations
 import json
 import math
 import threading
-import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +19,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+from conftest import wait_until
 
 from central import service
 from fleet import messages as m
@@ -39,15 +39,6 @@ from fleet.transport import (
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"
 pytestmark = pytest.mark.timeout(180)
-
-
-def wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if cond():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def hostile_payloads(shape: tuple[int, int], victim: int, impostor: int,
@@ -110,7 +101,7 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
             s_bad.put(m.key_value(fleet, 1), b"probe")
             s_bad.put(m.key_discovery(fleet, 1), b"probe")
             return len(node.inbox) >= 2
-        wait_for(probe, 30, "the agent's subscriptions to reach the router")
+        wait_until(probe, 30, "the agent's subscriptions to reach the router")
         for key in m.all_keys(fleet, 0) + m.all_keys(fleet, 1):
             for p in payloads:
                 s_bad.put(key, p, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -125,8 +116,8 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
         s_bad.put(m.key_value(fleet, 1), b"end", congestion_control=block)  # behind the rest
         sent += 2
         # Generous: the sender queues hundreds of messages, and CI's two cores may be busy.
-        wait_for(lambda: any(item[2] == b"end" for item in list(node.inbox)), 60,
-                 "the hostile messages to arrive")
+        wait_until(lambda: any(item[2] == b"end" for item in list(node.inbox)), 60,
+                   "the hostile messages to arrive")
         assert node.drain_inbox() == 0
         after = tables()
         for k, v in before.items():
@@ -204,7 +195,7 @@ def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> No
             def probe() -> bool:  # until the router routes to the view's subscribers
                 s_bad.put(m.key_view(cfg.fleet, 0), good)
                 return 0 in src.views
-            wait_for(probe, 30, "the view's subscription to reach the router")
+            wait_until(probe, 30, "the view's subscription to reach the router")
             before = src.views[0]
             rng = np.random.default_rng(7)
             bad = hostile_payloads(shape, victim=0, impostor=1, rng=rng)
@@ -229,7 +220,7 @@ def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> No
             s_bad.put(m.key_view(cfg.fleet, 1), _view(1, 301, shape, fill=2.0),
                       congestion_control=block)  # behind the rest: a valid view of agent 1
             n_bad = len(bad) + 1
-            wait_for(lambda: 1 in src.views, 60, "the hostile views to arrive")
+            wait_until(lambda: 1 in src.views, 60, "the hostile views to arrive")
             assert src.views[0].seq == before.seq == 100  # (the probe may arrive twice: stale)
             assert src.rejected == n_bad, (src.rejected, n_bad, src.rejections.snapshot())
             counts = src.rejections.snapshot()
@@ -251,7 +242,7 @@ def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> No
             jpeg = jpeg_from_rgb(np.zeros((30, 40, 3), np.uint8))
             s_bad.put(m.key_view_camera(cfg.fleet), m.encode_view_camera(3, 1.0, jpeg),
                       congestion_control=block)
-            wait_for(lambda: live.state.camera() is not None, 60, "the valid picture")
+            wait_until(lambda: live.state.camera() is not None, 60, "the valid picture")
             assert live.state.camera() == jpeg and live.state.camera_seq == 1
             assert fleet.rejections.snapshot().get("camera_frame") == len(cam_bad)
     finally:

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import wait_until
 
 from central.estop import send_estop
 from fleet import messages as m
@@ -116,13 +117,6 @@ class _Poses:
             return self.latest
 
 
-def _wait(cond: Any, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.02)
-
-
 def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
     cfg = _config(tmp_path, MAZES / "seed2_fig2.maze", 1, seed=0)
     fleet = runner.Fleet(cfg)
@@ -131,18 +125,18 @@ def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
         fleet.start()
         sub = fleet.session.declare_subscriber(m.key_world_poses(cfg.fleet), poses)
         fleet._decls.append(sub)
-        _wait(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
-              "3 steps")
+        wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
+                   "3 steps")
         # Through the real command line, as an operator would.
         stop = subprocess.run([sys.executable, "-m", "fleet.cli", "stop", "--fleet", cfg.fleet,
                                "--router", fleet.endpoint], capture_output=True, text=True,
                               timeout=30, cwd=REPO, env=runner._env())
         assert stop.returncode == 0, stop.stderr
         t_stop, _ = poses.get()
-        _wait(lambda: poses.get()[0] > t_stop + 0.5, 30.0, "0.5 s of sim time after the stop")
+        wait_until(lambda: poses.get()[0] > t_stop + 0.5, 30.0, "0.5 s of sim time after the stop")
         t1, held = poses.get()
         steps1 = fleet.progress[0].total_steps
-        _wait(lambda: poses.get()[0] > t1 + 2.0, 30.0, "2 s more sim time")
+        wait_until(lambda: poses.get()[0] > t1 + 2.0, 30.0, "2 s more sim time")
         t2, later = poses.get()
         assert np.abs(later[:, :2] - held[:, :2]).max() < 0.002, (held, later)
         assert fleet.progress[0].total_steps <= steps1 + 1  # at most the answer in flight
@@ -271,8 +265,8 @@ def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: P
         fleet.start()
         sub = fleet.session.declare_subscriber(m.key_world_poses(cfg.fleet), poses)
         fleet._decls.append(sub)
-        _wait(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
-              "3 steps")
+        wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
+                   "3 steps")
         assert fleet.central is not None
         for _ in range(500):  # freeze central (and so the lock-step world) until caught
             fleet.signal_central(signal.SIGSTOP)
@@ -285,7 +279,7 @@ def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: P
             if seen != _last_journal_cell(journal, 0) and inside > 0.05:
                 break
             fleet.signal_central(signal.SIGCONT)
-            _wait(lambda: poses.get()[0] > t, 30.0, "the next frame")  # noqa: B023
+            wait_until(lambda: poses.get()[0] > t, 30.0, "the next frame")  # noqa: B023
         else:
             raise AssertionError("never caught the robot between two cells")
         fleet.signal_central(signal.SIGKILL)

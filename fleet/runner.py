@@ -290,7 +290,27 @@ class Fleet:
     def start_agent(self, k: int, resume: bool = False) -> None:
         self.agents[k] = self._spawn(self.agent_args(k, resume), f"agent_{k}.log")
 
+    #: What a run leaves in OUT; a new run replaces them (never other files).
+    RUN_FILES = ("central.journal", "central.json", "central.log", "world.log", "legs.csv",
+                 "summary.json", "agent_*.ckpt", "agent_*.json", "agent_*.log", "tables/*.npz",
+                 "camera/*.png", "camera/*.gif", "camera/*.npz")
+
+    def clear_previous(self) -> int:
+        """Remove a previous run's files from OUT (its journal would otherwise be replayed by
+        the new central, and its logs appended to); how many were removed."""
+        n = 0
+        for pattern in self.RUN_FILES:
+            for p in self.config.out.glob(pattern):
+                if p.is_file():
+                    p.unlink()
+                    n += 1
+        return n
+
     def start(self) -> None:
+        removed = self.clear_previous()
+        if removed and self.config.progress:
+            print(f"dynafleet run: {self.config.out} held a previous run: its {removed} files "
+                  f"are replaced", flush=True)
         self.open()
         if self.config.executor == "physical":
             self.start_world()

@@ -54,6 +54,21 @@ def check_exactly_once(status: dict[str, Any], results: list[dict[str, Any]]) ->
 LEG_FIELDS = [f.name for f in fields(LegStats) if f.name != "visits"]
 
 
+def test_a_new_run_replaces_the_previous_one_in_its_directory(tmp_path: Path) -> None:
+    """Running again into the same OUT (``make demo`` twice) starts afresh: the previous run's
+    journal is not replayed (its agent ended on the goal, after 3 legs), and its files go."""
+    maze_path = MAZES / "seed2_fig2.maze"
+    rc, _, first = run_distributed(tmp_path, maze_path, 1, 3, seed=1)
+    assert rc == 0 and len(first[0]["legs"]) == 3
+    rc, _, second = run_distributed(tmp_path, maze_path, 1, 2, seed=2)
+    assert rc == 0
+    ref = run_fleet(load_maze(maze_path), 1, PRESETS["default"], 2, seed=2, run=0)
+    assert [leg["steps"] for leg in second[0]["legs"]] == [s.steps for s in ref.legs[0]]
+    check_exactly_once(central_status(tmp_path), second)
+    journal = (tmp_path / "out" / "central.journal").read_text().splitlines()
+    assert sum('"e":"join"' in line for line in journal) == 1
+
+
 @pytest.mark.parametrize("maze_name,trials,seed,planning", [
     ("seed2_fig2.maze", 6, 3, None),
     ("random10x10.maze", 4, 11, 30),

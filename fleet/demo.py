@@ -23,7 +23,7 @@ MAZE = ROOT / "mazes" / "two_robot.maze"
 
 
 def _trial_table(summary: dict[str, object]) -> str:
-    """Steps per trial (out and back, mean of the two legs) of every agent, and deadlocks."""
+    """Steps per trial (the mean over the agents of the trial's two legs) and deadlocks."""
     lines = ["trial  mean steps per leg  deadlocks"]
     trials = summary.get("trials")
     assert isinstance(trials, list)

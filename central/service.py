@@ -625,7 +625,9 @@ class PhysicalStepService(StepService):
             return bool(self._inflight or self._submit)
 
     def pump(self, dt_s: float) -> list[tuple[Any, bytes]]:
-        """Loop thread: submit, advance the executor ``dt_s``, finish the steps that ended.
+        """Loop thread: submit, answer at once what needs no time, advance the executor
+        ``dt_s`` if a robot moves (or the fleet is held by an emergency stop), finish the steps
+        that ended.
 
         Returns the held queries to answer, with their answers (sent by the caller, outside the
         lock).
@@ -799,7 +801,7 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
             while not stop.is_set():
                 busy = service.busy() or ex.estopped or ex.moving
                 try:
-                    answer(service.pump(fp if busy else 0.0))
+                    answer(service.pump(fp))  # a frame only if a robot moves or is held
                     if recorder is not None and busy:
                         recorder.maybe_record(ex)
                     if busy:

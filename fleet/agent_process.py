@@ -589,15 +589,9 @@ class AgentNode:
     def write_tables(self) -> None:
         if self.config.tables is None or self.learner is None:
             return
-        from fleet.results import write_tables
+        from fleet.results import write_agent_tables
 
-        a = self.learner
-        path = self.config.tables
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.stem + ".tmp.npz")
-        write_tables(tmp, a.evaluation().copy(), a.policy().copy(), a.world_model(),
-                     a.goal_cell, a.cell_of(a.start), a.first_goal_snapshot)
-        os.replace(tmp, path)
+        write_agent_tables(self.config.tables, self.learner)
 
     def close(self) -> None:
         for link in (self.disc_link, self.value_link):

@@ -172,5 +172,28 @@ def write_tables(path: str | Path, E: np.ndarray, w: np.ndarray, model: np.ndarr
     np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
 
 
+def write_agent_tables(path: str | Path, agent: Any) -> None:
+    """:func:`write_tables` of an agent's final state, atomically (beside, then renamed)."""
+    import os
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    write_tables(tmp, agent.evaluation().copy(), agent.policy().copy(), agent.world_model(),
+                 agent.goal_cell, agent.cell_of(agent.start), agent.first_goal_snapshot)
+    os.replace(tmp, path)
+
+
+def run_summary(rows: Sequence[dict[str, Any]], legs: int, learner: Any, agents: int,
+                label: str, params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The summary of one run of one configuration (``dynafleet run``, seed2's mode), with the
+    experiment's ``configurations`` list too, so `dynafleet plot` and docs/tables.py read it."""
+    stats = summarize_config(rows, legs, learner.symmetric, 1, agents)
+    summary = dict(stats)
+    summary["configurations"] = [{"label": label, "params": {"agents": agents, **(params or {}),
+                                                             **learner.to_dict()}, **stats}]
+    return summary
+
+
 def slug(label: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in label).strip("_")

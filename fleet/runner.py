@@ -473,12 +473,7 @@ class Fleet:
                 totals[name] = totals.get(name, 0) + int(v)
         results.write_legs_csv(self.path("legs.csv"), rows)
         lc = learner_config(c.preset, c.planning, c.merge, c.share_free)
-        stats = results.summarize_config(rows, c.trials, lc.symmetric, 1, c.agents)
-        summary = dict(stats)
-        # The experiment's format too, so `dynafleet plot` and docs/tables.py read a fleet run.
-        summary["configurations"] = [{"label": label, "params": {"agents": c.agents,
-                                                                 "loss": c.loss,
-                                                                 **lc.to_dict()}, **stats}]
+        summary = results.run_summary(rows, c.trials, lc, c.agents, label, {"loss": c.loss})
         steps = sum(int(r["steps"]) for r in rows)
         central: dict[str, Any] = {}
         try:

@@ -117,16 +117,21 @@ class _Poses:
             return self.latest
 
 
+def _start_watched(fleet: runner.Fleet, poses: _Poses) -> None:
+    """Start a 1-agent physical fleet, follow the world's ground truth, wait for 3 steps."""
+    fleet.start()
+    sub = fleet.session.declare_subscriber(m.key_world_poses(fleet.config.fleet), poses)
+    fleet._decls.append(sub)
+    wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
+               "3 steps")
+
+
 def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
     cfg = _config(tmp_path, MAZES / "seed2_fig2.maze", 1, seed=0)
     fleet = runner.Fleet(cfg)
     poses = _Poses()
     try:
-        fleet.start()
-        sub = fleet.session.declare_subscriber(m.key_world_poses(cfg.fleet), poses)
-        fleet._decls.append(sub)
-        wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
-                   "3 steps")
+        _start_watched(fleet, poses)
         # Through the real command line, as an operator would.
         stop = subprocess.run([sys.executable, "-m", "fleet.cli", "stop", "--fleet", cfg.fleet,
                                "--router", fleet.endpoint], capture_output=True, text=True,
@@ -262,11 +267,7 @@ def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: P
     frame = GridFrame(*load_maze(maze).shape, 0.25)
     journal = tmp_path / "out" / "central.journal"
     try:
-        fleet.start()
-        sub = fleet.session.declare_subscriber(m.key_world_poses(cfg.fleet), poses)
-        fleet._decls.append(sub)
-        wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
-                   "3 steps")
+        _start_watched(fleet, poses)
         assert fleet.central is not None
         for _ in range(500):  # freeze central (and so the lock-step world) until caught
             fleet.signal_central(signal.SIGSTOP)

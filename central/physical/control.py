@@ -33,6 +33,17 @@ def min_stop_radius_m(cruise_speed_m_s: float, command_period_s: float) -> float
     return 0.75 * cruise_speed_m_s * command_period_s
 
 
+#: A chosen stop radius is this times :func:`min_stop_radius_m`.
+STOP_RADIUS_MARGIN = 1.25
+#: A stop radius must stay below this fraction of a cell (the robot must end inside its cell).
+MAX_STOP_RADIUS_CELLS = 0.3
+
+
+def safe_stop_radius_m(cruise_speed_m_s: float, command_period_s: float) -> float:
+    """The stop radius chosen for a speed and command period: the minimum with a margin."""
+    return STOP_RADIUS_MARGIN * min_stop_radius_m(cruise_speed_m_s, command_period_s)
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains and limits; wheel speeds in rad/s, positive drives the robot forward."""
@@ -77,10 +88,10 @@ class ControllerConfig:
 def max_safe_cruise_rad_s(cell_size_m: float, command_period_s: float,
                           wheel_radius_m: float) -> float:
     """The fastest cruise whose :func:`drive_config` stop radius stays within a cell's bounds
-    (under 0.3 of the cell, what :class:`~central.physical.executor.PhysicalExecutor` accepts):
-    a slow radio link (many robots sharing it) means commands seldom, so slower driving."""
-    v = 0.29 * cell_size_m / (1.25 * 0.75 * command_period_s)
-    return v / wheel_radius_m
+    (below :data:`MAX_STOP_RADIUS_CELLS` of the cell, with 3 % to spare): a slow radio link
+    (many robots sharing it) means commands seldom, so slower driving."""
+    per_m_s = safe_stop_radius_m(1.0, command_period_s)  # the radius is linear in the speed
+    return 0.97 * MAX_STOP_RADIUS_CELLS * cell_size_m / per_m_s / wheel_radius_m
 
 
 def drive_config(cruise_wheel_rad_s: float, command_period_s: float,
@@ -90,16 +101,15 @@ def drive_config(cruise_wheel_rad_s: float, command_period_s: float,
     The wheel limit follows the cruise speed, the heading gain is doubled from the default and
     the turn in place is bounded to 6 rad/s of differential (about 20 degrees per 0.1 s period
     for the simulated robot) so that it does not overshoot between two camera frames; the stop
-    radius is the safe one for the speed and period (:func:`min_stop_radius_m`, with 25 %
-    margin), at least 2 cm. Measured on the simulated robot (0.25 m cells, 10 Hz): 1.2 s per
-    move at 16 rad/s against 2.2 s with the default gains at 8 rad/s.
+    radius is :func:`safe_stop_radius_m` for the speed and period, at least 2 cm. Measured by
+    ``python -m bench.bench_drive`` (0.25 m cells, 10 Hz): 1.17 s per move at 16 rad/s against
+    2.08 s with the default gains at 8 rad/s.
     """
     if not (math.isfinite(cruise_wheel_rad_s) and cruise_wheel_rad_s > 0.0):
         raise ValueError(f"cruise_wheel_rad_s must be positive, got {cruise_wheel_rad_s}")
     if not (math.isfinite(command_period_s) and command_period_s > 0.0):
         raise ValueError(f"command_period_s must be positive, got {command_period_s}")
-    stop = max(0.02, 1.25 * min_stop_radius_m(cruise_wheel_rad_s * wheel_radius_m,
-                                              command_period_s))
+    stop = max(0.02, safe_stop_radius_m(cruise_wheel_rad_s * wheel_radius_m, command_period_s))
     return ControllerConfig(cruise_wheel_rad_s=cruise_wheel_rad_s,
                             max_wheel_rad_s=max(8.0, cruise_wheel_rad_s),
                             kp_wheel_rad_s_per_rad=8.0, max_turn_wheel_rad_s=6.0,

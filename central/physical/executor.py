@@ -43,7 +43,12 @@ from central.physical.cellvision import (
     CellVisionResult,
     classify_cells,
 )
-from central.physical.control import ControllerConfig, min_stop_radius_m
+from central.physical.control import (
+    MAX_STOP_RADIUS_CELLS,
+    STOP_RADIUS_MARGIN,
+    ControllerConfig,
+    min_stop_radius_m,
+)
 from central.physical.estop import EStopLatch
 from central.physical.radio import control_rate_hz
 from fleet.grid import Cell, Outcome, step_cell
@@ -168,11 +173,12 @@ class PhysicalExecutor:
             period_s = max(period_s, 1.0 / control_rate_hz(n_robots))
         need_m = min_stop_radius_m(cfg.cruise_wheel_rad_s * WHEEL_RADIUS_M, period_s)
         if controller is None:
-            cfg = ControllerConfig(stop_radius_m=max(cfg.stop_radius_m, 1.25 * need_m))
+            cfg = ControllerConfig(stop_radius_m=max(cfg.stop_radius_m, STOP_RADIUS_MARGIN
+                                                     * need_m))
         elif cfg.stop_radius_m < need_m:
             raise ValueError(f"stop_radius_m={cfg.stop_radius_m} is below the safe "
                              f"{need_m:.4f} m for a {period_s:.3f} s command period")
-        if cfg.stop_radius_m >= 0.3 * cell_size_m:
+        if cfg.stop_radius_m >= MAX_STOP_RADIUS_CELLS * cell_size_m:
             raise ValueError(f"stop_radius_m={cfg.stop_radius_m:.4f} is too large for "
                              f"{cell_size_m} m cells (link {link}, {n_robots} robots, "
                              f"{period_s:.3f} s between commands): lower the cruise speed")
@@ -259,10 +265,12 @@ class PhysicalExecutor:
         self.loop.controllers[agent].set_target(x, y)
         self._homing[agent] = cell
 
+    def _has_step(self, agent: int) -> bool:
+        return agent in self._moves or any(a == agent for a, _, _ in self._pending)
+
     def busy(self, agent: int) -> bool:
-        """Has ``agent`` a step submitted or in flight?"""
-        return (agent in self._moves or agent in self._homing
-                or any(a == agent for a, _, _ in self._pending))
+        """Has ``agent`` a step submitted or in flight, or is its robot being homed?"""
+        return self._has_step(agent) or agent in self._homing
 
     def stats(self) -> ExecutorStats:
         s = self._stats
@@ -287,7 +295,7 @@ class PhysicalExecutor:
             raise ValueError(f"agent must be in 0..{self.n - 1}, got {agent}")
         if not 0 <= action < 4:
             raise ValueError(f"action must be in 0..3, got {action}")
-        if agent in self._moves or any(a == agent for a, _, _ in self._pending):
+        if self._has_step(agent):  # (a step may wait for a homing: it is queued)
             raise ValueError(f"agent {agent} already has a step in progress (seq {seq})")
         self._pending.append((agent, int(action), int(seq)))
         self._stats.submitted += 1

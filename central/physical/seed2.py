@@ -530,11 +530,8 @@ def run_to_dir(maze_path: Path, out: Path, config: Seed2RunConfig, quiet: bool =
     rows = results.leg_rows(label, 1, 0, 0, run.drive.legs[0], d, d)
     results.write_legs_csv(out / "legs.csv", rows)
     lc = config.learner
-    stats = results.summarize_config(rows, config.legs, lc.symmetric, 1, 1)
     st = run.stats
-    summary: dict[str, object] = dict(stats)
-    summary["configurations"] = [{"label": label, "params": {"agents": 1, **lc.to_dict()},
-                                  **stats}]
+    summary = results.run_summary(rows, config.legs, lc, 1, label)
     summary.update({"format": 1, "config": label, "maze": str(maze_path),
                     "executor": "physical", "localization": "odometry", "sensing": "sonar",
                     "seed": config.seed, "runs": 1, "agents_finished": int(not any(
@@ -546,11 +543,7 @@ def run_to_dir(maze_path: Path, out: Path, config: Seed2RunConfig, quiet: bool =
                               "drift_estimates_m": list(st.drift_estimates_m),
                               "true_drift_m": list(st.true_drift_m)}})
     results.write_summary(out / "summary.json", summary)
-    a = run.agent
-    (out / "tables").mkdir(exist_ok=True)
-    results.write_tables(out / "tables" / f"{results.slug(label)}_agent0.npz",
-                         a.evaluation().copy(), a.policy().copy(), a.world_model(),
-                         a.goal_cell, a.cell_of(a.start), a.first_goal_snapshot)
+    results.write_agent_tables(out / "tables" / f"{results.slug(label)}_agent0.npz", run.agent)
     (out / "report.txt").write_text(run.report, encoding="utf-8")
     if not quiet:
         print(run.report, end="", flush=True)

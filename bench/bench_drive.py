@@ -19,9 +19,10 @@ import numpy as np
 from bench.machine import describe
 from central.physical.control import ControllerConfig, drive_config
 from central.physical.executor import PhysicalExecutor
-from fleet.grid import Action
-from fleet.maze import parse_maze
-from simworld.world import WHEEL_RADIUS_M, World
+from fleet.core.grid import Action
+from fleet.core.maze import parse_maze
+from fleet.core.robot import WHEEL_RADIUS_M
+from simworld.world import World
 
 MOVES = [Action.RIGHT, Action.RIGHT, Action.DOWN, Action.DOWN, Action.LEFT, Action.RIGHT,
          Action.UP, Action.LEFT, Action.DOWN, Action.RIGHT]

@@ -1,6 +1,6 @@
 """Distributed fleet speed (issue 3): the step round trip agent -> central -> agent in grid mode
 (target median < 1 ms) and fleet real steps/s for 1, 2, 4, 8 and 16 agent processes beside
-:func:`fleet.sim.run_fleet`'s rate on the same maze in the same run.
+:func:`fleet.core.sim.run_fleet`'s rate on the same maze in the same run.
 
 Run: ``.venv/bin/python -m bench.bench_fleet`` (writes bench/FLEET_RESULTS.md; ``--quick`` for a
 short smoke run that writes nothing).
@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from bench.machine import describe
-from fleet import messages as m
 from fleet import runner
-from fleet.learner import PRESETS
-from fleet.maze import parse_maze
-from fleet.sim import run_fleet
-from fleet.transport import client_config
+from fleet.core.learner import PRESETS
+from fleet.core.maze import parse_maze
+from fleet.core.sim import run_fleet
+from fleet.wire import messages as m
+from fleet.wire.session import client_config
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "FLEET_RESULTS.md"

@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from bench.machine import describe
-from fleet import kernels
-from fleet.grid import CellState
-from fleet.learner import PRESETS, DynaAgent, agent_rng
-from fleet.maze import load_maze
+from fleet.core import kernels
+from fleet.core.agents import DynaAgent
+from fleet.core.grid import CellState
+from fleet.core.learner import PRESETS, agent_rng
+from fleet.core.maze import load_maze
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -29,12 +29,13 @@ import numpy as np
 import pybullet as p
 
 from central.physical.calibration import calibrate
+from central.physical.closed_loop import ClosedLoop
 from central.physical.tracking import Tracker
-from fleet.maze import Maze, load_maze
+from fleet.core.geometry import wrap_angle
+from fleet.core.maze import Maze, load_maze
+from fleet.core.robot import CUE_HALF_WIDTH_M, PLATE_HEIGHT_M, ROBOT_RADIUS_M, robot_hue_deg
 from simworld.camera_model import CameraModel
-from simworld.closed_loop import ClosedLoop
-from simworld.geometry import wrap_angle
-from simworld.world import CUE_HALF_WIDTH_M, PLATE_HEIGHT_M, ROBOT_RADIUS_M, World, robot_hue_deg
+from simworld.world import World
 
 ROOT = Path(__file__).resolve().parent.parent
 SIZES = ((320, 240), (640, 480))

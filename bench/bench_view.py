@@ -1,10 +1,10 @@
 """What serving the live view costs the fleet (issue 5).
 
-One in-process grid fleet (:func:`fleet.sim.run_fleet`, no per-round delay) runs for the whole
+One in-process grid fleet (:func:`fleet.core.sim.run_fleet`, no per-round delay) runs for the whole
 benchmark while the main thread cycles through phases of equal length, several times over:
 
 * ``no view``: the ``on_round`` hook counts steps only (no snapshots at all);
-* ``served, nobody watching``: :class:`central.view.SimSource` snapshots every ``period`` and the
+* ``served, nobody watching``: :class:`fleet.view.live.SimSource` snapshots every ``period`` and the
   server runs, but no client is connected;
 * ``SSE client``: a client process reads ``/events`` and parses every event, as the page does;
 * ``poll client``: a client process fetches ``/state`` once a second (the page's fallback rate);
@@ -31,10 +31,10 @@ from pathlib import Path
 from typing import Any
 
 from bench.machine import describe
-from central.view import SimSource, SimStopped, ViewServer, ViewState
-from fleet.learner import PRESETS
-from fleet.maze import load_maze
-from fleet.sim import run_fleet
+from fleet.core.learner import PRESETS
+from fleet.core.maze import load_maze
+from fleet.core.sim import run_fleet
+from fleet.view.live import SimSource, SimStopped, ViewServer, ViewState
 
 ROOT = Path(__file__).resolve().parents[1]
 

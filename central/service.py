@@ -2,8 +2,9 @@
 
 ``dynafleet central --executor grid --maze FILE`` answers every agent's real step with
 ``moved`` / ``obstacle`` / ``blocked``, the resulting cell and whether it is the goal. The grid
-executor answers instantly from the maze; conflicts go through :func:`central.arbitration.arbitrate`
-with rank = agent id when the preset's escape rule is ``retreat`` and no ranks for ``paper``.
+executor answers instantly from the maze; conflicts go through
+:func:`fleet.core.arbitration.arbitrate` with rank = agent id when the preset's escape rule
+is ``retreat`` and no ranks for ``paper``.
 
 Exactly once: every step carries ``(agent, seq)``. Central executes ``seq == last + 1`` from the
 cell it has on record, replays its stored answer for ``seq == last`` (a retry after a lost reply)
@@ -15,15 +16,15 @@ Agents never read the maze: they ask central (``hello``) for the grid size and t
 The monitor watches each agent's liveliness token and takes a dead agent off the floor after a
 grace period; an agent that has finished its trials leaves the floor itself. ``status`` answers
 per-agent leg, counters and central's own counters. Every received message is validated
-(:mod:`fleet.messages`); a bad one is counted and dropped.
+(:mod:`fleet.wire.messages`); a bad one is counted and dropped.
 
 ``dynafleet central --executor physical --agents N`` (SPEC §7) is not given the maze: it drives
 the world process (:mod:`simworld.process`) in lock-step through
-:class:`central.physical.zenoh_source.ZenohWorld` and answers steps with
+:class:`central.physical.zenoh_world.ZenohWorld` and answers steps with
 :class:`central.physical.executor.PhysicalExecutor` (camera, tracking, cell vision, control).
 A step that starts a move is *held* (its query is answered when the move ends; a retry of the
 same seq joins the held ones), so agents need no new status. ``dynafleet stop`` raises or
-releases the emergency stop on the fleet's stop key (:mod:`central.estop`).
+releases the emergency stop on the fleet's stop key (:mod:`fleet.stop`).
 """
 
 from __future__ import annotations
@@ -38,13 +39,12 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from central.arbitration import Request, arbitrate
-from fleet import messages as m
-from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
-from fleet.grid import Cell, Outcome, step_cell
-from fleet.learner import PRESETS, BlockReason
-from fleet.maze import Maze, MazeError, load_maze
-from fleet.transport import stop_on_signals, undeclare_all
+from fleet.core.arbitration import Request, arbitrate
+from fleet.core.grid import Cell, Outcome, step_cell
+from fleet.core.learner import PRESETS, BlockReason
+from fleet.core.maze import Maze, MazeError, load_maze
+from fleet.wire import messages as m
+from fleet.wire.session import CLOSE_TIMEOUT_S, exit_watchdog, stop_on_signals, undeclare_all
 
 EXECUTORS = ("grid", "physical")
 
@@ -450,7 +450,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
         return main_physical(config, stop, install_signals)
     import zenoh
 
-    from fleet.transport import client_config
+    from fleet.wire.session import client_config
 
     assert config.maze is not None
     maze = load_maze(config.maze)
@@ -477,7 +477,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
                   f"{service.counters['journal_replayed']} steps", flush=True)
             live = None
             if config.view is not None:
-                from central.view import LiveView
+                from fleet.view.live import LiveView
 
                 live = LiveView(session, config.fleet, config.view, maze=maze, agents=agents,
                                 allow_remote=config.view_remote).start()
@@ -737,16 +737,14 @@ def answer(replies: list[tuple[Any, bytes]]) -> None:
 def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                   install_signals: bool = True) -> int:
     """``central --executor physical``: the world over zenoh, tracked by camera (SPEC §7)."""
-    import typing
-
     import zenoh
 
     from central.physical.control import drive_config, max_safe_cruise_rad_s
     from central.physical.executor import PhysicalExecutor
     from central.physical.radio import control_rate_hz
-    from central.physical.zenoh_source import WorldUnavailable, ZenohWorld
-    from fleet.transport import client_config
-    from simworld.world import WHEEL_RADIUS_M, World
+    from central.physical.zenoh_world import WorldUnavailable, ZenohWorld
+    from fleet.core.robot import WHEEL_RADIUS_M
+    from fleet.wire.session import client_config
 
     assert config.agents is not None
     stop = stop_on_signals(stop, install_signals)
@@ -768,7 +766,7 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                       f"command every {period:.3f} s (link {config.link}, {src.n_robots} "
                       f"robots): driving at {cruise:.2f} rad/s", flush=True)
             ex = PhysicalExecutor(
-                typing.cast(World, src), src.n_robots, src.frame.cell_size_m,
+                src, src.n_robots, src.frame.cell_size_m,
                 rank=rank_for(config.preset, src.n_robots), link=config.link,
                 camera_rate_hz=hz,
                 controller=drive_config(cruise, period, WHEEL_RADIUS_M))
@@ -781,7 +779,7 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
                 recorder = FrameRecorder(config.record)
             live = None
             if config.view is not None:
-                from central.view import LiveView
+                from fleet.view.live import LiveView
 
                 live = LiveView(session, config.fleet, config.view, shape=service.grid_shape,
                                 agents=config.agents, executor="physical",
@@ -857,26 +855,9 @@ def main_physical(config: CentralConfig, stop: threading.Event | None = None,
     return rc
 
 
-def query_status(session: Any, fleet: str, timeout_s: float = 2.0) -> m.Status | None:
-    """Ask central for its status; None when no central answered."""
-    payload = m.encode(m.StatusRequest(m.CENTRAL_ID, 0))
-    for reply in session.get(m.key_status(fleet), payload=payload, timeout=timeout_s):
-        if reply.ok is None:
-            continue
-        try:
-            msg = m.decode(bytes(reply.ok.payload.to_bytes()), m.Status,
-                           max_bytes=m.MAX_STATUS_BYTES)
-        except m.Rejected:
-            continue
-        assert isinstance(msg, m.Status)
-        return msg
-    return None
-
-
 def cli_main(argv: list[str]) -> int:
-    from fleet.cli import UsageError
-    from fleet.cliutil import Parser, non_negative_int
-    from fleet.transport import check_endpoint
+    from fleet.options import Parser, UsageError, non_negative_int
+    from fleet.wire.session import check_endpoint
 
     p = Parser(prog="dynafleet central", description="The central process (grid or physical "
                "executor).")

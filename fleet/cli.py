@@ -11,8 +11,8 @@ import importlib
 import sys
 from collections.abc import Callable
 
-from fleet.cliutil import UsageError
-from fleet.maze import MazeError
+from fleet.core.maze import MazeError
+from fleet.options import UsageError
 
 #: subcommand -> (module, one-line help)
 __all__ = ["SUBCOMMANDS", "UsageError", "main"]
@@ -23,9 +23,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "maze": ("fleet.maze_cli", "generate or show maze files"),
     "run": ("fleet.runner", "the distributed fleet: router, central and N agent processes"),
     "central": ("central.service", "the central process (step service, arbitration, monitor)"),
-    "agent": ("fleet.agent_process", "one robot agent process"),
+    "agent": ("fleet.agent.main", "one robot agent process"),
     "world": ("simworld.process", "the pybullet world process"),
-    "stop": ("central.estop", "raise or release the fleet's emergency stop"),
+    "stop": ("fleet.stop", "raise or release the fleet's emergency stop"),
     "plot": ("fleet.plots", "figures from recorded results"),
 }
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from fleet import cliutil
+from fleet import options as cliutil
 from fleet.experiment import run_experiment, spec_from_args
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,7 +1,8 @@
 """``dynafleet experiment``: fast in-process sweeps that reproduce (and extend) the papers.
 
 Every configuration of the sweep (agents x loss x planning x merge) runs ``--runs`` independent
-seeded runs of the in-process fleet simulator (:mod:`fleet.sim`), spread over the machine's cores.
+seeded runs of the in-process fleet simulator (:mod:`fleet.core.sim`), spread over the
+machine's cores.
 Outputs (see the README): ``legs.csv`` (byte-identical for the same arguments), ``summary.json``,
 ``tables/`` (run 0 of each configuration), ``steps_per_trial.png``, ``policy_agent0.png``, and
 seed2's per-trial report of run 0 on the terminal.
@@ -22,9 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from fleet import cliutil
-from fleet.learner import PRESETS, LearnerConfig, LegStats
-from fleet.maze import Maze, load_maze, render_maze, shortest_path_length
+from fleet import options as cliutil
+from fleet.core.driver import DriveLimits
+from fleet.core.learner import PRESETS, LearnerConfig, LegStats
+from fleet.core.maze import Maze, load_maze, render_maze, shortest_path_length
+from fleet.core.sim import run_fleet
 from fleet.results import (
     leg_rows,
     shortest_found_by,
@@ -32,9 +35,8 @@ from fleet.results import (
     summarize_config,
     write_legs_csv,
     write_summary,
-    write_tables,
 )
-from fleet.sim import run_fleet
+from fleet.wire.tables import write_tables
 
 
 @dataclass(frozen=True)
@@ -69,7 +71,7 @@ def _task(args: tuple[str, Configuration, int, int, int, int, bool]) -> dict[str
     maze_path, conf, legs, seed, run, budget, keep_tables = args
     maze = load_maze(maze_path)
     result = run_fleet(maze, conf.agents, conf.config, legs, seed=seed, run=run, loss=conf.loss,
-                       max_decisions_per_leg=budget)
+                       limits=DriveLimits(max_decisions_per_leg=budget))
     rows: list[dict[str, Any]] = []
     for k, agent_legs in enumerate(result.legs):
         start = maze.starts[k]
@@ -142,7 +144,7 @@ def run_experiment(spec: ExperimentSpec) -> dict[str, Any]:
     maze = load_maze(spec.maze_path)
     for conf in spec.configurations:
         if conf.agents > len(maze.starts):
-            from fleet.cliutil import UsageError
+            from fleet.options import UsageError
             raise UsageError(f"maze {spec.maze_path} has {len(maze.starts)} starts; "
                              f"cannot run {conf.agents} agents")
     spec.out.mkdir(parents=True, exist_ok=True)
@@ -290,7 +292,7 @@ def build_parser() -> cliutil.Parser:
 
 
 def spec_from_args(argv: Sequence[str]) -> ExperimentSpec:
-    from fleet.cliutil import UsageError
+    from fleet.options import UsageError
 
     a = build_parser().parse_args(list(argv))
     base = PRESETS[a.preset]

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet import cliutil
-from fleet.maze import generate_maze, load_maze, shortest_path, shortest_path_length
+from fleet import options as cliutil
+from fleet.core.maze import generate_maze, load_maze, shortest_path, shortest_path_length
 
 
 def build_parser() -> cliutil.Parser:

@@ -44,6 +44,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Rectangle
 from matplotlib.ticker import MaxNLocator
 
+from central.physical.recorder import OVERLAY_DATA
+
 Cell = tuple[int, int]
 Panel = tuple[str, np.ndarray, np.ndarray, np.ndarray]
 
@@ -557,8 +559,6 @@ def _build_camera_overlay(image_rgb: np.ndarray,
     return fig
 
 
-#: A physical run's recorded camera frame, grid lines and tracked poses (``OUT/camera/``).
-OVERLAY_DATA = "overlay.npz"
 OVERLAY_TITLE = "maze grid and tracked poses (seed1 Fig. 3)"
 
 
@@ -595,6 +595,19 @@ def plot_camera_overlay(image_rgb: np.ndarray,
     fig = _build_camera_overlay(image_rgb, grid_lines_px, poses_px, labels, dpi, radius_px,
                                 title)
     return _save(fig, path, formats, dpi)
+
+
+def camera_overlay_from_record(camera_dir: str | Path) -> list[Path]:
+    """``camera_overlay.png`` in ``camera_dir`` from the recorder's :data:`OVERLAY_DATA` there,
+    at the camera's own pixel size; nothing when the run recorded no picture."""
+    path = Path(camera_dir) / OVERLAY_DATA
+    overlay = _load_overlay(path) if path.is_file() else None
+    if overlay is None:
+        return []
+    image, lines, poses, labels = overlay
+    return plot_camera_overlay(
+        image, [((float(a[0]), float(a[1])), (float(b[0]), float(b[1]))) for a, b in lines],
+        poses, labels, Path(camera_dir) / "camera_overlay.png", title=OVERLAY_TITLE)
 
 
 # --------------------------------------------------------------------------------------------
@@ -683,8 +696,8 @@ def _distinct(configs: Sequence[dict[str, Any]], key: str) -> int:
 def make_figures(run_dir: str | Path, out_dir: str | Path | None = None,
                  formats: Sequence[str] = ("png",), dpi: int = DEFAULT_DPI) -> list[Path]:
     """Every figure the results in ``run_dir`` support; returns the written paths."""
-    from fleet.cli import UsageError
-    from fleet.symmetric import transform_policy
+    from fleet.core.symmetric import transform_policy
+    from fleet.options import UsageError
 
     run = Path(run_dir)
     summary_path = run / "summary.json"
@@ -775,8 +788,7 @@ def make_figures(run_dir: str | Path, out_dir: str | Path | None = None,
 
 def cli_main(argv: list[str]) -> int:
     """``dynafleet plot DIR [--formats png,svg] [--out FIGDIR]``: figures from recorded results."""
-    from fleet.cli import UsageError
-    from fleet.cliutil import Parser
+    from fleet.options import Parser, UsageError
 
     parser = Parser(prog="dynafleet plot",
                     description="Make the paper-style figures from a results directory "

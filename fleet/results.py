@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.learner import OUTWARD, LegStats
+from fleet.core.learner import OUTWARD, LegStats
 
 LEG_COLUMNS = (
     "config", "agents", "run", "agent", "leg", "direction", "steps", "decisions",
@@ -153,35 +153,6 @@ def shortest_found_by(rows: Sequence[dict[str, Any]], trial: int) -> float:
 def write_summary(path: str | Path, summary: dict[str, Any]) -> None:
     Path(path).write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n",
                           encoding="utf-8")
-
-
-def write_tables(path: str | Path, E: np.ndarray, w: np.ndarray, model: np.ndarray,
-                 goal: tuple[int, int] | None, start: tuple[int, int],
-                 first_goal: dict[str, np.ndarray] | None = None) -> None:
-    """One agent's tables: ``E [2, rows, cols]``, ``w [rows, cols, 4]``, ``model [rows, cols]``."""
-    arrays: dict[str, np.ndarray] = {
-        "E": np.asarray(E, dtype=float), "w": np.asarray(w, dtype=float),
-        "model": np.asarray(model, dtype=np.int8),
-        "goal": np.asarray(goal if goal is not None else (-1, -1), dtype=np.int64),
-        "start": np.asarray(start, dtype=np.int64),
-    }
-    if first_goal is not None:
-        arrays["first_goal_model"] = first_goal["model"]
-        arrays["first_goal_w"] = first_goal["w"]
-        arrays["first_goal_E"] = first_goal["E"][0]
-    np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
-
-
-def write_agent_tables(path: str | Path, agent: Any) -> None:
-    """:func:`write_tables` of an agent's final state, atomically (beside, then renamed)."""
-    import os
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    write_tables(tmp, agent.evaluation().copy(), agent.policy().copy(), agent.world_model(),
-                 agent.goal_cell, agent.cell_of(agent.start), agent.first_goal_snapshot)
-    os.replace(tmp, path)
 
 
 def run_summary(rows: Sequence[dict[str, Any]], legs: int, learner: Any, agents: int,

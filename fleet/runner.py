@@ -30,12 +30,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from fleet import messages as m
-from fleet.agent_process import learner_config, leg_from_json
-from fleet.learner import PRESETS
-from fleet.maze import MazeError, load_maze, shortest_path_length
+from fleet.agent.main import learner_config
+from fleet.core.learner import PRESETS, LegStats
+from fleet.core.maze import MazeError, load_maze, shortest_path_length
 from fleet.results import slug
-from fleet.transport import (
+from fleet.wire import messages as m
+from fleet.wire.session import (
     DEFAULT_LEASE_MS,
     PARENT_ENV,
     check_endpoint,
@@ -219,7 +219,7 @@ class Fleet:
         return self._central_alive.wait(timeout_s)
 
     def status(self, timeout_s: float = 2.0) -> m.Status | None:
-        from central.service import query_status
+        from fleet.wire.queries import query_status
 
         return query_status(self.session, self.config.fleet, timeout_s)
 
@@ -413,7 +413,7 @@ class Fleet:
     @staticmethod
     def _reap(procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
         """Wait for ``procs``; one that did not stop in time first writes every thread's stack
-        to its log (SIGUSR1, :func:`fleet.transport.stop_on_signals`), then is killed."""
+        to its log (SIGUSR1, :func:`fleet.wire.session.stop_on_signals`), then is killed."""
         deadline = time.monotonic() + timeout_s
         for p in procs:
             try:
@@ -466,7 +466,7 @@ class Fleet:
             if res is None:
                 continue
             finished += int(bool(res["finished"]))
-            legs = [leg_from_json(d) for d in res["legs"]]
+            legs = [LegStats.from_counts(d) for d in res["legs"]]
             d = shortest_path_length(maze, maze.starts[k])
             rows += results.leg_rows(label, c.agents, c.run, k, legs, d, d)
             for name, v in res["counters"].items():
@@ -490,6 +490,14 @@ class Fleet:
             "learner": lc.to_dict(),
         })
         results.write_summary(self.path("summary.json"), summary)
+        if c.executor == "physical":  # seed1 Figure 3 from central's last recorded picture
+            from fleet import plots
+
+            try:
+                plots.camera_overlay_from_record(self.path("camera"))
+            except (OSError, ValueError) as exc:  # a figure is never worth the results
+                print(f"dynafleet run: could not draw the camera overlay: {exc}",
+                      file=sys.stderr, flush=True)
         return summary
 
 
@@ -510,7 +518,7 @@ def main(config: RunConfig) -> int:
     try:
         fleet.start()
         if config.view is not None:
-            from central.view import LiveView
+            from fleet.view.live import LiveView
 
             live = LiveView(fleet.session, config.fleet, config.view, maze=maze,
                             agents=config.agents, executor=config.executor,
@@ -558,8 +566,14 @@ def main(config: RunConfig) -> int:
 
 
 def cli_main(argv: list[str]) -> int:
-    from fleet.cli import UsageError
-    from fleet.cliutil import Parser, non_negative_int, positive_float, positive_int, probability
+    from fleet.options import (
+        Parser,
+        UsageError,
+        non_negative_int,
+        positive_float,
+        positive_int,
+        probability,
+    )
 
     p = Parser(prog="dynafleet run", description="The distributed fleet on this machine.")
     p.add_argument("--maze", required=True)
@@ -631,8 +645,8 @@ def cli_main(argv: list[str]) -> int:
 
 def _seed2_mode(a: Any) -> int:
     """``--localization odometry --sensing sonar``: seed2's single robot (SPEC §7)."""
-    from central.physical.seed2 import Seed2Config, Seed2RunConfig, drift_config, run_to_dir
-    from fleet.cli import UsageError
+    from fleet.options import UsageError
+    from fleet.seed2 import Seed2Config, Seed2RunConfig, drift_config, run_to_dir
 
     if (a.localization, a.sensing) != ("odometry", "sonar"):
         raise UsageError("seed2's mode is --localization odometry --sensing sonar together "

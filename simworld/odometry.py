@@ -3,7 +3,7 @@
 seed2's Robuter knew its position only from the encoders of its two driven wheels, and the
 accumulated error forced the experimenters to reset the robot by hand "once every 3-4 trials".
 :class:`WheelOdometry` integrates encoder increments (wheel joint angles, rad) into a pose
-``[x_m, y_m, yaw_rad]`` in the ground frame of :mod:`simworld.geometry`, the way the robot would:
+``[x_m, y_m, yaw_rad]`` in the ground frame of :mod:`fleet.core.geometry`, the way the robot would:
 with the *nominal* wheel radius and spacing, so a wheel whose true radius differs (tyre wear,
 load) gives a systematic drift, plus seeded zero-mean noise on every increment (slip, encoder
 quantization) growing with the square root of the angle turned.

@@ -2,13 +2,13 @@
 
 The process owns one :class:`simworld.world.World` built from the maze (robots on the maze's
 starts; central is never given the maze) and serves it on the fleet's ``world`` keys
-(:mod:`fleet.messages`):
+(:mod:`fleet.wire.messages`):
 
 - ``world/info`` (queryable): robots, grid, cell size, camera pose and lens, fiducials, sim time;
 - ``world/step`` (queryable, **lock-step**): apply the wheel commands in the query, then either
   advance ``dt`` seconds of simulated time (``op: step``) or render (``op: render``); the reply
   carries the sim time, the ground-truth poses and, after a render, the camera frame. Central's
-  :mod:`central.physical.zenoh_source` drives the world this way, so simulated time advances
+  :mod:`central.physical.zenoh_world` drives the world this way, so simulated time advances
   exactly as in the in-process executor and never runs away from a slow tracker;
 - ``world/wheels`` (subscriber): wheel commands applied on arrival (any other driver);
 - ``world/frames`` (published): every rendered frame, raw RGB bytes with a shape header, for
@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from fleet import messages as m
+from fleet.wire import messages as m
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,7 @@ class WorldNode:
         return m.encode_world_info({
             "n_robots": self.n, "rows": rows, "cols": cols,
             "cell_size_m": float(w.frame.cell_size_m), "camera_hz": self.config.camera_hz,
+            "physics_dt_s": float(w.physics_dt_s),
             "time": float(w.sim_time_s), "camera": cam,
             "fiducials": [[float(x), float(y)] for x, y in w.fiducials_ground()]})
 
@@ -213,9 +214,8 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
     """Run the world until SIGTERM/SIGINT (or ``stop``). Returns the exit code."""
     import zenoh
 
-    from fleet.agent_process import CLOSE_TIMEOUT_S, exit_watchdog
-    from fleet.maze import MazeError, load_maze
-    from fleet.transport import client_config, stop_on_signals
+    from fleet.core.maze import MazeError, load_maze
+    from fleet.wire.session import CLOSE_TIMEOUT_S, client_config, exit_watchdog, stop_on_signals
     from simworld.world import World
 
     maze = load_maze(config.maze)
@@ -261,10 +261,9 @@ def parse_image(text: str) -> tuple[int, int]:
 
 
 def cli_main(argv: list[str]) -> int:
-    from fleet.cli import UsageError
-    from fleet.cliutil import Parser, non_negative_int, positive_int
-    from fleet.maze import MazeError
-    from fleet.transport import check_endpoint
+    from fleet.core.maze import MazeError
+    from fleet.options import Parser, UsageError, non_negative_int, positive_int
+    from fleet.wire.session import check_endpoint
 
     p = Parser(prog="dynafleet world", description="The pybullet world process (SPEC §7).")
     p.add_argument("--maze", required=True, help="maze file (robots start on its starts)")

@@ -11,7 +11,7 @@ than ``max_range_m`` means ``math.inf``. Only raised bodies are seen: the floor 
 floor markings lie below the beam; the robot's own body is ignored.
 
 The threshold logic that turns ranges into obstacle decisions belongs to the robot's motion
-process (:mod:`central.physical.seed2`), not to the sensor.
+process (:mod:`fleet.seed2`), not to the sensor.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from simworld.world import ROBOT_RADIUS_M, World
+from fleet.core.robot import ROBOT_RADIUS_M
+from simworld.world import World
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Implements the simulated setup of SPEC §7 (seed1 §3.1-3.2, Figure 3): a floor 
 black cells as obstacles, a goal marker, fiducial discs at surveyed ground points, N small
 differential-drive robots (two velocity-driven wheels and two frictionless casters, a colored top
 plate and a white heading cue) and one camera at an elevated, oblique position whose image covers
-the whole floor. The ground frame is the one of :mod:`simworld.geometry`.
+the whole floor. The ground frame is the one of :mod:`fleet.core.geometry`.
 
 For seed2's single-robot setup (seed2 §4, Figure 6) obstacles can also be built as raised boxes
 standing in their cells, with walls around the grid (the room's walls), which sonar ray casts
@@ -24,47 +24,43 @@ from __future__ import annotations
 import colorsys
 import math
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pybullet as p
 
-from fleet.maze import Maze
-from simworld.camera_model import CameraModel
-from simworld.geometry import (
+from fleet.core.geometry import (
     FIDUCIAL_RADIUS_CELLS,
     SURROUND_CELLS,
+    CameraInfo,
     Cell,
     GridFrame,
     fiducial_layout,
 )
+from fleet.core.maze import Maze
+from fleet.core.robot import (
+    CUE_HALF_WIDTH_M,
+    CUE_LIFT_M,
+    MAX_ROBOTS,
+    MAX_WHEEL_SPEED_RAD_S,
+    PLATE_HEIGHT_M,
+    ROBOT_RADIUS_M,
+    WHEEL_RADIUS_M,
+    WHEEL_SPACING_M,
+    WHEEL_WIDTH_M,
+    robot_rgb,
+)
+from simworld.camera_model import CameraModel
 
 PHYSICS_DT_S = 1.0 / 240.0
 GRAVITY_M_S2 = 9.81
 
-ROBOT_RADIUS_M = 0.05
-ROBOT_DIAMETER_M = 2.0 * ROBOT_RADIUS_M
-WHEEL_RADIUS_M = 0.025
-WHEEL_SPACING_M = 0.09
-WHEEL_WIDTH_M = 0.01
-#: Height of the colored top plate above the floor (what the camera tracks).
-PLATE_HEIGHT_M = 0.0545
-#: The heading cue lies this far above the plate.
-CUE_LIFT_M = 0.001
-#: Half the width of the heading-cue stripe (center to front rim).
-CUE_HALF_WIDTH_M = 0.36 * ROBOT_RADIUS_M
 CASTER_RADIUS_M = 0.008
 CASTER_LIFT_M = 0.001
 BASE_MASS_KG = 0.4
 WHEEL_MASS_KG = 0.03
 WHEEL_MAX_TORQUE_N_M = 0.3
-MAX_WHEEL_SPEED_RAD_S = 20.0
 DEFAULT_WATCHDOG_S = 0.5
-
-MAX_ROBOTS = 16
-#: Palette order: bit-reversed hue indices, so the first n colors are as far apart as possible.
-_HUE_ORDER = (0, 8, 4, 12, 2, 10, 6, 14, 1, 9, 5, 13, 3, 11, 7, 15)
 
 FLOOR_RGB = (0.95, 0.95, 0.95)
 OBSTACLE_RGB = (0.05, 0.05, 0.05)
@@ -85,44 +81,9 @@ WALL_THICKNESS_M = 0.02
 OBSTACLE_STYLES = ("floor", "raised", "both")
 
 
-def robot_hue_deg(k: int) -> float:
-    """Nominal hue (degrees, 0-360) of robot ``k``'s top plate."""
-    if not 0 <= k < MAX_ROBOTS:
-        raise ValueError(f"robot index must be in 0..{MAX_ROBOTS - 1}, got {k}")
-    return _HUE_ORDER[k] * 360.0 / MAX_ROBOTS
-
-
-def robot_rgb(k: int) -> tuple[float, float, float]:
-    """Top-plate color of robot ``k`` as RGB in ``[0, 1]`` (full saturation and value)."""
-    r, g, b = colorsys.hsv_to_rgb(robot_hue_deg(k) / 360.0, 1.0, 1.0)
-    return (r, g, b)
-
-
 def goal_rgb() -> tuple[float, float, float]:
     r, g, b = colorsys.hsv_to_rgb(*GOAL_HSV)
     return (r, g, b)
-
-
-@dataclass(frozen=True)
-class CameraInfo:
-    """The camera as built: pose, lens and image size (ground frame, metres, degrees)."""
-
-    eye_m: tuple[float, float, float]
-    target_m: tuple[float, float, float]
-    up: tuple[float, float, float]
-    fov_y_deg: float
-    width_px: int
-    height_px: int
-    near_m: float
-    far_m: float
-
-    @property
-    def intrinsics(self) -> np.ndarray:
-        """Pinhole matrix ``K`` (pixels; image row 0 at the top), square pixels."""
-        f = 0.5 * self.height_px / math.tan(math.radians(self.fov_y_deg) / 2.0)
-        return np.array([[f, 0.0, self.width_px / 2.0],
-                         [0.0, f, self.height_px / 2.0],
-                         [0.0, 0.0, 1.0]])
 
 
 # --------------------------------------------------------------------------------------------
@@ -450,6 +411,11 @@ class World:
     def robot_body(self, robot: int) -> int:
         """pybullet body id of robot ``robot``."""
         return self._robots[robot]
+
+    @property
+    def physics_dt_s(self) -> float:
+        """The physics time step: :meth:`step` advances whole multiples of it."""
+        return PHYSICS_DT_S
 
     @property
     def sim_time_s(self) -> float:

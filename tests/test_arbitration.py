@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from central.arbitration import Request, arbitrate
-from fleet.learner import BlockReason
+from fleet.core.arbitration import Request, arbitrate
+from fleet.core.learner import BlockReason
 
 
 def test_free_target_granted():

@@ -1,7 +1,8 @@
 """The distributed fleet with real processes over real zenoh sessions on loopback (SPEC §1, §5).
 
-One agent without loss is the same learner as :func:`fleet.sim.run_fleet`; 2 and 4 agents finish
-with 0 %, 30 % and 100 % loss on the cooperation channels, and every real step is executed once.
+One agent without loss is the same learner as :func:`fleet.core.sim.run_fleet`; 2 and 4 agents
+finish with 0 %, 30 % and 100 % loss on the cooperation channels, and every real step is
+executed once.
 """
 
 from __future__ import annotations
@@ -15,9 +16,9 @@ from typing import Any
 import pytest
 
 from fleet import runner
-from fleet.learner import PRESETS, LegStats
-from fleet.maze import load_maze
-from fleet.sim import run_fleet
+from fleet.core.learner import PRESETS, LegStats
+from fleet.core.maze import load_maze
+from fleet.core.sim import run_fleet
 
 REPO = Path(__file__).resolve().parent.parent
 MAZES = REPO / "mazes"

@@ -16,7 +16,7 @@ import pytest
 from conftest import wait_until
 
 from fleet import runner
-from fleet.agent_process import read_checkpoint
+from fleet.wire.checkpoint import read_checkpoint
 
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"

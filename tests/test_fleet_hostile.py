@@ -22,12 +22,14 @@ import zenoh
 from conftest import wait_until
 
 from central import service
-from fleet import messages as m
 from fleet import runner
-from fleet.agent_process import AgentConfig, AgentNode
-from fleet.learner import PRESETS, DynaAgent, agent_rng, make_agent
-from fleet.maze import load_maze
-from fleet.transport import (
+from fleet.agent.main import AgentConfig
+from fleet.agent.node import AgentNode
+from fleet.core.agents import DynaAgent, make_agent
+from fleet.core.learner import PRESETS, agent_rng
+from fleet.core.maze import load_maze
+from fleet.wire import messages as m
+from fleet.wire.session import (
     build_config,
     client_config,
     client_settings,
@@ -83,7 +85,7 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
         learner = make_agent(0, shape, maze.starts[0], PRESETS["default"], agent_rng(0, 0, 0))
         assert isinstance(learner, DynaAgent)
         learner.w[...] = np.random.default_rng(1).normal(size=learner.w.shape)
-        node.learner, node.shape, node.n_agents = learner, shape, 2
+        node.use_learner(learner, 2)
 
         def tables() -> dict[str, Any]:
             return {"E": learner.E.copy(), "w": learner.w.copy(), "model": learner.model.copy(),
@@ -176,7 +178,7 @@ def _view(k: int, seq: int, shape: tuple[int, int], fill: float = 1.0, **raw: An
 def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> None:
     """The view's keys (agents' tables, central's camera picture) under hostile input: every bad
     message is counted by reason and dropped, the tables shown never change."""
-    from central.view import LiveView, jpeg_from_rgb
+    from fleet.view.live import LiveView, jpeg_from_rgb
 
     maze = load_maze(MAZE)
     shape = maze.shape

@@ -7,16 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from fleet import kernels
-from fleet.grid import Action, CellState, Outcome, neighbour_table
-from fleet.learner import (
+from fleet.core import kernels
+from fleet.core.agents import DynaAgent, DynaQAgent
+from fleet.core.grid import Action, CellState, Outcome, neighbour_table
+from fleet.core.learner import (
     PRESETS,
     RETURN,
     BlockReason,
     Discovery,
     DiscoveryKind,
-    DynaAgent,
-    DynaQAgent,
     LearnerConfig,
     PolicyValue,
     agent_rng,
@@ -294,12 +293,12 @@ class TestEscape:
         windows = []
         for _ in range(4):
             ag.observe(Action.RIGHT, Outcome.BLOCKED, reason=BlockReason.SWAP, must_yield=True)
-            windows.append(ag._escape_left)
-            ag._escape_left = 0
-        assert ag._conflicts == 4
+            windows.append(ag.escape_left)
+            ag.escape_left = 0
+        assert ag.conflicts == 4
         assert all(1 <= n <= 2 ** (i + 1) for i, n in enumerate(windows))
         ag.pos = 4
-        ag._escape_left, ag._escape_blocked, ag._escape_last = 3, int(Action.RIGHT), -1
+        ag.escape_left, ag.escape_blocked, ag.escape_last = 3, int(Action.RIGHT), -1
         for expect in [(0, 3), (0, 2), (0, 1)]:
             a = ag.decide()
             assert a == Action.LEFT
@@ -309,8 +308,8 @@ class TestEscape:
 
 class TestDeterminismAndState:
     def test_same_seed_same_agent(self):
-        from fleet.maze import load_maze
-        from fleet.sim import run_fleet
+        from fleet.core.maze import load_maze
+        from fleet.core.sim import run_fleet
         maze = load_maze("mazes/seed2_fig2.maze")
         a = run_fleet(maze, 1, PRESETS["default"].with_(planning=20), 4, seed=9)
         b = run_fleet(maze, 1, PRESETS["default"].with_(planning=20), 4, seed=9)
@@ -335,8 +334,8 @@ class TestDeterminismAndState:
         assert a.decide() == b.decide()
 
     def test_first_goal_snapshot_survives_a_checkpoint(self):
-        from fleet.maze import parse_maze
-        from fleet.sim import run_fleet
+        from fleet.core.maze import parse_maze
+        from fleet.core.sim import run_fleet
         r = run_fleet(parse_maze("S..\n..G\n"), 1, LearnerConfig(planning=5), 2, seed=3)
         a = r.agents[0]
         assert a.first_goal_snapshot is not None
@@ -349,8 +348,8 @@ class TestDeterminismAndState:
 
 
 def test_dyna_q_learns_the_corridor():
-    from fleet.maze import parse_maze
-    from fleet.sim import run_fleet
+    from fleet.core.maze import parse_maze
+    from fleet.core.sim import run_fleet
     maze = parse_maze("S...G\n")
     r = run_fleet(maze, 1, LearnerConfig(learner="dyna-q", planning=20, symmetric=False), 6,
                   seed=0)

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.maze import (
+from fleet.core.maze import (
     MazeError,
     generate_maze,
     load_maze,

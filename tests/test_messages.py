@@ -8,7 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from fleet import messages as m
+from fleet.wire import messages as m
 
 SHAPE = (5, 4)
 

@@ -13,9 +13,10 @@ from central.physical.calibration import (
     height_correct,
     match_fiducials,
 )
-from fleet.maze import load_maze
+from fleet.core.maze import load_maze
+from fleet.core.robot import PLATE_HEIGHT_M
 from simworld.camera_model import CameraModel
-from simworld.world import PLATE_HEIGHT_M, World
+from simworld.world import World
 
 MAZES = Path(__file__).resolve().parent.parent / "mazes"
 

@@ -9,7 +9,7 @@ import pytest
 
 from central.physical.calibration import calibrate
 from central.physical.cellvision import CellClass, classify_cells, warp_to_ground
-from fleet.maze import generate_maze, load_maze
+from fleet.core.maze import generate_maze, load_maze
 from simworld.camera_model import CameraModel
 from simworld.world import World
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from central.physical.closed_loop import ClosedLoop
 from central.physical.control import (
     ControllerConfig,
     HeadingPositionController,
@@ -16,13 +17,12 @@ from central.physical.control import (
     max_safe_cruise_rad_s,
     min_stop_radius_m,
 )
-from fleet.maze import load_maze, shortest_path
-from simworld.closed_loop import ClosedLoop
+from fleet.core.maze import load_maze, shortest_path
 from simworld.world import World
 
 ROOT = Path(__file__).resolve().parent.parent
 PURE = ["central/physical/control.py", "central/physical/radio.py",
-        "central/physical/separation.py", "simworld/geometry.py"]
+        "central/physical/separation.py", "fleet/core/geometry.py"]
 
 
 @pytest.mark.parametrize("path", PURE)

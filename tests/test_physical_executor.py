@@ -13,13 +13,16 @@ import numpy as np
 import pytest
 
 from central.physical.control import ControllerConfig
-from central.physical.estop import EStopLatch
-from central.physical.executor import PhysicalExecutor, StepResult, drive_agents
-from fleet.grid import Action, Outcome
-from fleet.learner import PRESETS, BlockReason, agent_rng, make_agent
-from fleet.maze import Maze, load_maze, parse_maze
-from fleet.sim import run_fleet
-from simworld.world import ROBOT_DIAMETER_M, World
+from central.physical.estop_latch import EStopLatch
+from central.physical.executor import PhysicalExecutor
+from fleet.core.agents import make_agent
+from fleet.core.driver import DriveLimits, StepResult, drive
+from fleet.core.grid import Action, Outcome
+from fleet.core.learner import PRESETS, BlockReason, agent_rng
+from fleet.core.maze import Maze, load_maze, parse_maze
+from fleet.core.robot import ROBOT_DIAMETER_M
+from fleet.core.sim import run_fleet
+from simworld.world import World
 
 MAZES = Path(__file__).resolve().parent.parent / "mazes"
 ONE = parse_maze("S#..\n.#..\n...G\n", "<one>")
@@ -98,7 +101,7 @@ def test_one_agent_learns_exactly_what_its_grid_run_learns() -> None:
     with World(ONE, 1, image_size=IMAGE) as w:
         ex = _executor(w)
         agent = make_agent(0, ONE.shape, ONE.starts[0], CFG, agent_rng(seed, 0, 0))
-        run = drive_agents(ex, [agent], legs, max_sim_s=300.0)
+        run = drive([agent], ex, legs, limits=DriveLimits(max_sim_s=300.0))
         st = ex.stats()
     assert not any(run.unfinished)
     assert [s.steps for s in run.legs[0]] == [s.steps for s in grid.legs[0]]
@@ -117,7 +120,7 @@ def test_two_agents_complete_two_legs_without_touching() -> None:
         ex = _executor(w, rank={0: 0, 1: 1})
         agents = [make_agent(k, TWO.shape, TWO.starts[k], CFG, agent_rng(seed, 0, k))
                   for k in range(2)]
-        run = drive_agents(ex, agents, legs, max_sim_s=600.0)
+        run = drive(agents, ex, legs, limits=DriveLimits(max_sim_s=600.0))
         st = ex.stats()
     assert not any(run.unfinished), [len(lg) for lg in run.legs]
     assert all(len(lg) == legs and all(s.finished for s in lg) for lg in run.legs)

@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 from conftest import wait_until
 
-from central.estop import send_estop
-from fleet import messages as m
 from fleet import runner
-from fleet.learner import PRESETS
-from fleet.maze import load_maze
-from fleet.sim import run_fleet
+from fleet.core.learner import PRESETS
+from fleet.core.maze import load_maze
+from fleet.core.sim import run_fleet
+from fleet.wire import messages as m
+from fleet.wire.queries import send_estop
 
 REPO = Path(__file__).resolve().parent.parent
 MAZES = REPO / "mazes"
@@ -200,7 +200,7 @@ def test_central_physical_needs_agents_and_stop_without_central_fails(
 def test_send_estop_without_central_is_not_confirmed() -> None:
     import zenoh
 
-    from fleet.transport import client_config, free_port, router_config, tcp_endpoint
+    from fleet.wire.session import client_config, free_port, router_config, tcp_endpoint
 
     ep = tcp_endpoint(free_port())
     with zenoh.open(router_config([ep])), zenoh.open(client_config([ep])) as s:
@@ -258,7 +258,7 @@ def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: P
     away, so its legs are not the grid run's any more.)"""
     import signal
 
-    from simworld.geometry import GridFrame
+    from fleet.core.geometry import GridFrame
 
     maze = MAZES / "seed2_fig2.maze"
     cfg = _config(tmp_path, maze, 1, seed=0)
@@ -302,7 +302,7 @@ def test_central_killed_mid_move_homes_the_robot_and_the_leg_goes_on(tmp_path: P
 def test_four_agents_finish_and_never_touch(tmp_path: Path) -> None:
     """Four robots packed in a corner of a small floor, over processes: every leg finishes,
     every step is executed once, and no two robots ever come closer than one diameter."""
-    from simworld.world import ROBOT_DIAMETER_M
+    from fleet.core.robot import ROBOT_DIAMETER_M
 
     maze = tmp_path / "four.maze"
     maze.write_text("01...\n23...\n.....\n....G\n")

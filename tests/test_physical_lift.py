@@ -6,8 +6,8 @@ import numpy as np
 
 from central.physical.control import ControllerConfig
 from central.physical.executor import PhysicalExecutor, StepResult
-from fleet.grid import Action, Outcome
-from fleet.maze import parse_maze
+from fleet.core.grid import Action, Outcome
+from fleet.core.maze import parse_maze
 from simworld.world import World
 
 MAZE = parse_maze("01..\n....\n...G\n", "<lift>")

@@ -11,8 +11,9 @@ from PIL import Image
 from central.physical.control import ControllerConfig
 from central.physical.executor import PhysicalExecutor
 from central.physical.recorder import FrameRecorder
-from fleet.grid import Action
-from fleet.maze import parse_maze
+from fleet import plots
+from fleet.core.grid import Action
+from fleet.core.maze import parse_maze
 from simworld.world import World
 
 MAZE = parse_maze("0#..\n....\n1..G\n", "<rec>")
@@ -30,6 +31,7 @@ def test_recorder_draws_grid_cells_and_robots(tmp_path: Path) -> None:
             ex.advance(0.1)
             rec.maybe_record(ex)
         paths = rec.write(ex)
+    paths += plots.camera_overlay_from_record(tmp_path / "camera")
     names = {p.name for p in paths}
     assert "run.gif" in names and "camera_overlay.png" in names
     assert len(rec.frames) >= 10

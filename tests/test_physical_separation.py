@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from central.physical.closed_loop import ClosedLoop
 from central.physical.separation import SeparationGuard
-from fleet.maze import Maze
-from simworld.closed_loop import ClosedLoop
-from simworld.world import ROBOT_DIAMETER_M, World
+from fleet.core.maze import Maze
+from fleet.core.robot import ROBOT_DIAMETER_M
+from simworld.world import World
 
 GUARD = SeparationGuard(min_separation_m=0.14, wheel_radius_m=0.025)
 

@@ -24,10 +24,11 @@ from central.physical.tracking import (
     plate_centroid_offset,
     plate_coverage_gradient,
 )
-from fleet.maze import load_maze
+from fleet.core.geometry import wrap_angle
+from fleet.core.maze import load_maze
+from fleet.core.robot import CUE_HALF_WIDTH_M, PLATE_HEIGHT_M, ROBOT_RADIUS_M, robot_hue_deg
 from simworld.camera_model import CameraModel
-from simworld.geometry import wrap_angle
-from simworld.world import CUE_HALF_WIDTH_M, PLATE_HEIGHT_M, ROBOT_RADIUS_M, World, robot_hue_deg
+from simworld.world import World
 
 MAZES = Path(__file__).resolve().parent.parent / "mazes"
 N = 16

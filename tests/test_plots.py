@@ -14,9 +14,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrow
 
 from fleet import plots
-from fleet.cli import UsageError
 from fleet.cli import main as dynafleet_main
-from fleet.symmetric import transform_policy
+from fleet.core.symmetric import transform_policy
+from fleet.options import UsageError
 
 DPI = 60  # small rasters keep the tests fast
 GOAL = (4, 3)

@@ -8,10 +8,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PURE = ["fleet/grid.py", "fleet/maze.py", "fleet/kernels.py", "fleet/learner.py",
-        "fleet/symmetric.py", "fleet/sim.py", "central/arbitration.py",
-        "central/physical/control.py", "central/physical/radio.py",
-        "central/physical/estop.py", "central/physical/separation.py", "simworld/geometry.py"]
+PURE = ["fleet/core/grid.py", "fleet/core/maze.py", "fleet/core/kernels.py",
+        "fleet/core/learner.py", "fleet/core/symmetric.py", "fleet/core/sim.py",
+        "fleet/core/arbitration.py", "fleet/core/geometry.py", "central/physical/control.py",
+        "central/physical/radio.py", "central/physical/estop_latch.py",
+        "central/physical/separation.py"]
 FORBIDDEN = {"zenoh", "pybullet", "cv2", "time", "datetime", "socket", "random", "threading",
              "subprocess", "multiprocessing"}
 

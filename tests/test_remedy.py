@@ -16,11 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.grid import Action, CellState, Outcome, step_cell
-from fleet.learner import PRESETS, RETURN, DynaAgent, LearnerConfig, agent_rng
-from fleet.maze import load_maze, parse_maze
-from fleet.sim import run_fleet
-from fleet.symmetric import transform_policy
+from fleet.core.agents import DynaAgent
+from fleet.core.driver import DriveLimits
+from fleet.core.grid import Action, Outcome, step_cell
+from fleet.core.learner import PRESETS, RETURN, DiscoveryKind, LearnerConfig, agent_rng
+from fleet.core.maze import load_maze, parse_maze
+from fleet.core.sim import run_fleet
+from fleet.core.symmetric import transform_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -39,12 +41,11 @@ def trapped_agent(actor: str) -> DynaAgent:
     ag = DynaAgent(0, maze.shape, maze.starts[0], cfg, agent_rng(0, 0, 0))
     for r in range(maze.rows):
         for c in range(maze.cols):
-            flat = r * maze.cols + c
             if maze.obstacles[r, c]:
-                ag.model[flat] = CellState.OCCUPIED
+                ag.receive_discovery((r, c), DiscoveryKind.OBSTACLE)
             else:
-                ag._mark_free(flat)
-    ag._set_goal(5)
+                ag.know_free((r, c))
+    ag.receive_discovery(maze.goal, DiscoveryKind.GOAL)
     w_out = np.zeros((3, 6, 4))
     for c in range(5):
         w_out[0, c, Action.RIGHT] = 14.0  # the main corridor toward the goal
@@ -115,7 +116,7 @@ def test_bounded_actor_keeps_a_probability_floor():
     ag = trapped_agent("bounded")
     w = ag.policy()
     assert np.abs(w).max() <= ag.config.w_max
-    from fleet.learner import min_action_probability
+    from fleet.core.learner import min_action_probability
     p = np.exp(w[1, 4]) / np.exp(w[1, 4]).sum()  # (1,4): UP and DOWN executable
     assert p[Action.UP] >= min_action_probability(ag.config.w_max)
 
@@ -127,10 +128,10 @@ def test_paper_preset_leaves_legs_unfinished_where_default_finishes():
     paper_unfinished = default_unfinished = 0
     for run in range(20):
         r = run_fleet(maze, 1, PRESETS["paper"].with_(merge="mirrored"), 10, seed=3, run=run,
-                      max_decisions_per_leg=budget)
+                      limits=DriveLimits(max_decisions_per_leg=budget))
         paper_unfinished += r.unfinished[0]
         r = run_fleet(maze, 1, LearnerConfig(), 10, seed=3, run=run,
-                      max_decisions_per_leg=budget)
+                      limits=DriveLimits(max_decisions_per_leg=budget))
         default_unfinished += r.unfinished[0]
     assert paper_unfinished >= 1
     assert default_unfinished == 0

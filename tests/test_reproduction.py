@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.grid import N_ACTIONS, CellState
-from fleet.learner import PRESETS
-from fleet.maze import bfs_distances, load_maze, shortest_path
-from fleet.sim import run_fleet
+from fleet.core.grid import N_ACTIONS, CellState
+from fleet.core.learner import PRESETS
+from fleet.core.maze import bfs_distances, load_maze, shortest_path
+from fleet.core.sim import run_fleet
 
 ROOT = Path(__file__).resolve().parents[1]
 

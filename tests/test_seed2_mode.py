@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from central.physical.seed2 import Seed2Config, Seed2Executor, Seed2RunConfig, run_seed2
-from fleet.grid import Action, Outcome
-from fleet.learner import PRESETS
-from fleet.maze import load_maze
+from fleet.core.grid import Action, Outcome
+from fleet.core.learner import PRESETS
+from fleet.core.maze import load_maze
+from fleet.seed2 import Seed2Config, Seed2Executor, Seed2RunConfig, run_seed2
 from simworld.odometry import OdometryConfig, WheelOdometry
 from simworld.sonar import Sonar, SonarConfig
 from simworld.world import RAISED_FILL, World

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from central.service import StepService, rank_for
-from fleet import messages as m
-from fleet.grid import Action, Outcome
-from fleet.learner import BlockReason
-from fleet.maze import parse_maze
+from fleet.core.grid import Action, Outcome
+from fleet.core.learner import BlockReason
+from fleet.core.maze import parse_maze
+from fleet.wire import messages as m
 
 
 def test_finished_agent_leaves_the_floor_and_blocks_nobody():

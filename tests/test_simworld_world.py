@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.maze import load_maze
+from fleet.core.geometry import GridFrame, cell_center, cell_of, fiducial_layout
+from fleet.core.maze import load_maze
+from fleet.core.robot import PLATE_HEIGHT_M, robot_hue_deg
 from simworld.camera_model import CameraModel
-from simworld.geometry import GridFrame, cell_center, cell_of, fiducial_layout
-from simworld.world import PLATE_HEIGHT_M, World, robot_hue_deg
+from simworld.world import World
 
 MAZES = Path(__file__).resolve().parent.parent / "mazes"
 

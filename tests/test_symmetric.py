@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fleet.grid import DELTAS, OPPOSITE, Action
-from fleet.symmetric import transform_policy
+from fleet.core.grid import DELTAS, OPPOSITE, Action
+from fleet.core.symmetric import transform_policy
 
 L, R, U, D = Action.LEFT, Action.RIGHT, Action.UP, Action.DOWN
 

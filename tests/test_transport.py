@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.transport import (
+from fleet.wire.session import (
     LossSpec,
     LossyLink,
     build_config,
@@ -109,7 +109,7 @@ def test_stop_signal_handler_never_blocks_on_the_event_lock() -> None:
     import signal
     import threading
 
-    from fleet.transport import stop_on_signals
+    from fleet.wire.session import stop_on_signals
 
     old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     try:

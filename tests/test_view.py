@@ -20,7 +20,10 @@ import numpy as np
 import pytest
 from conftest import Browser, wait_until
 
-from central.view import (
+from fleet.core.learner import PRESETS
+from fleet.core.maze import load_maze
+from fleet.core.sim import run_fleet
+from fleet.view.live import (
     LiveView,
     SimSource,
     SimStopped,
@@ -30,10 +33,7 @@ from central.view import (
     ZenohSource,
     parse_address,
 )
-from fleet import messages as m
-from fleet.learner import PRESETS
-from fleet.maze import load_maze
-from fleet.sim import run_fleet
+from fleet.wire import messages as m
 
 REPO = Path(__file__).resolve().parents[1]
 MAZE = REPO / "mazes" / "two_robot.maze"
@@ -389,7 +389,7 @@ def test_zenoh_source_over_a_real_session() -> None:
     """Progress, liveliness and central's status over zenoh on loopback."""
     zenoh = pytest.importorskip("zenoh")
     from central.service import CentralConfig, CentralNode, StepService, rank_for
-    from fleet.transport import client_config, free_port, router_config, tcp_endpoint
+    from fleet.wire.session import client_config, free_port, router_config, tcp_endpoint
 
     ep = tcp_endpoint(free_port())
     maze = load_maze(MAZE)
@@ -437,9 +437,11 @@ def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
     model, policy and evaluation; rate-limited; a grid too large, or a closed session, never
     stops the agent."""
     zenoh = pytest.importorskip("zenoh")
-    from fleet.agent_process import AgentConfig, AgentNode
-    from fleet.learner import DiscoveryKind, agent_rng, make_agent
-    from fleet.transport import client_config, free_port, router_config, tcp_endpoint
+    from fleet.agent.main import AgentConfig
+    from fleet.agent.node import AgentNode
+    from fleet.core.agents import make_agent
+    from fleet.core.learner import DiscoveryKind, agent_rng
+    from fleet.wire.session import client_config, free_port, router_config, tcp_endpoint
 
     ep = tcp_endpoint(free_port())
     maze = load_maze(MAZE)
@@ -455,7 +457,7 @@ def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
             learner.w[...] = np.random.default_rng(3).uniform(-2, 2, learner.w.shape)
             learner.E[0, 5] = 0.75
             learner.receive_discovery((0, 4), DiscoveryKind.OBSTACLE)
-            node.learner, node.shape, node.n_agents = learner, maze.shape, 2
+            node.use_learner(learner, 2)
 
             def shown() -> bool:
                 node.publish_view(force=True)
@@ -477,7 +479,7 @@ def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
             big.learner = make_agent(0, (80, 80), (0, 0), PRESETS["default"],
                                      agent_rng(0, 0, 0))
             big.publish_view(force=True)
-            assert big._view_off  # beyond MAX_VIEW_CELLS: no tables, no error
+            assert big.view_off  # beyond MAX_VIEW_CELLS: no tables, no error
             big.publish_view(force=True)
             big.close()
             agent_s.close()
@@ -505,9 +507,9 @@ def test_camera_feed_draws_grid_and_poses_and_only_when_watched() -> None:
     from central.physical.camera_feed import CameraFeed
     from central.physical.control import ControllerConfig
     from central.physical.executor import PhysicalExecutor
-    from fleet.grid import Action
-    from fleet.maze import parse_maze
-    from fleet.transport import client_config, free_port, router_config, tcp_endpoint
+    from fleet.core.grid import Action
+    from fleet.core.maze import parse_maze
+    from fleet.wire.session import client_config, free_port, router_config, tcp_endpoint
     from simworld.world import World
 
     ep = tcp_endpoint(free_port())
@@ -636,7 +638,7 @@ def test_page_draws_streamed_tables_and_each_camera_frame(browser: Browser,
                                                           tmp_path: Path) -> None:
     """What a distributed physical run gives the page: tables from AgentView messages (through
     :class:`ZenohSource`) and a camera JPEG that changes; the <img> loads every new frame."""
-    from central.view import jpeg_from_rgb
+    from fleet.view.live import jpeg_from_rgb
 
     state = ViewState()
     src = ZenohSource(state, None, "pg", maze=load_maze(MAZE), agents=2, query=lambda: None)

@@ -1,6 +1,6 @@
 """``dynafleet run --view``: the live view of a real distributed fleet (processes + zenoh).
 
-The agents publish their tables (:class:`fleet.messages.AgentView`) and central, with the
+The agents publish their tables (:class:`fleet.wire.messages.AgentView`) and central, with the
 physical executor, its annotated camera picture; the runner's view shows both. The browser test
 uses the ``browser`` fixture of ``tests/conftest.py`` (skipped without ``chromium``).
 """
@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 from conftest import Browser, wait_until
 
-from fleet.transport import free_port
+from fleet.wire.session import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -173,7 +173,7 @@ def test_browser_shows_a_physical_run_and_its_camera(browser: Browser, tmp_path:
 def test_central_serves_the_view_on_its_own(tmp_path):
     import zenoh
 
-    from fleet.transport import router_config, tcp_endpoint
+    from fleet.wire.session import router_config, tcp_endpoint
 
     router = tcp_endpoint(free_port())
     port = free_port()

@@ -2,7 +2,7 @@
 
 Central owns tracking and calibration, so central draws the picture (seed1 Figure 3, the same
 drawing as :func:`central.physical.recorder.annotate_frame`) and publishes it as a JPEG on
-:func:`fleet.messages.key_view_camera`; ``dynafleet run --view`` shows it, and a central that
+:func:`fleet.wire.messages.key_view_camera`; ``dynafleet run --view`` shows it, and a central that
 serves its own view (``dynafleet central --executor physical --view``) hands it over directly.
 
 :meth:`CameraFeed.maybe_publish` is called from central's physical loop after each pump. It
@@ -22,7 +22,7 @@ from typing import Any
 import cv2
 
 from central.physical.recorder import annotate_frame
-from fleet import messages as m
+from fleet.wire import messages as m
 
 
 class CameraFeed:

@@ -1,7 +1,7 @@
 """Cell vision: which grid cells are black obstacles and which is the goal (SPEC §7, seed1 §3.2).
 
 Central is not given the maze. It knows the grid's size and cell side in the ground frame of
-:mod:`simworld.geometry` and the calibration; it warps the camera image to the ground plane (a
+:mod:`fleet.core.geometry` and the calibration; it warps the camera image to the ground plane (a
 top view with ``px_per_cell`` pixels per cell, row 0 at the top) and classifies every cell from
 the pixels of its interior:
 
@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from central.physical.calibration import GroundCalibration
-from simworld.geometry import GridFrame
+from fleet.core.geometry import GridFrame
 
 
 class CellClass(IntEnum):

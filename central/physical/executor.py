@@ -9,7 +9,7 @@ robot by color. Then it executes step requests the way seed1's central computer 
   cell ahead is checked, for an obstacle (cell vision: answer ``OBSTACLE``) or a robot (tracking
   and the moves in flight: answer ``BLOCKED``, reason ``ROBOT_AHEAD``);
 - the remaining requests of a round (everything submitted since the last :meth:`advance`) are
-  arbitrated with :func:`central.arbitration.arbitrate` against the robots' measured cells and
+  arbitrated with :func:`fleet.core.arbitration.arbitrate` against the robots' measured cells and
   the moves still in flight (their target cells are reserved, and the cell being left stays
   occupied until arrival: ``allow_follow=False``, for physical safety) (SPEC §6);
 - a granted move drives the robot to the target cell's center with on/off position + PID heading
@@ -18,76 +18,47 @@ robot by color. Then it executes step requests the way seed1's central computer 
 - the separation guard keeps robots apart between cells; a robot the tracker loses is stopped at
   once and, after ``lost_limit_frames`` frames, its move is reported failed (``lost=True``);
 - :meth:`estop` halts every robot with one broadcast radio frame (within one control period) and
-  keeps them halted until released (:mod:`central.physical.estop`).
+  keeps them halted until released (:mod:`central.physical.estop_latch`).
 
-The interface is non-blocking, for the step service (``central/service.py``): :meth:`submit`
-queues a request and returns; :meth:`advance` steps simulated time and returns the results that
-became ready. :func:`drive_agents` runs learning agents against any such executor with the same
-per-agent step logic as the in-process grid simulator :func:`fleet.sim.run_fleet`.
+It is a :class:`fleet.core.driver.StepExecutor`, non-blocking, for the step service
+(``central/service.py``) and for :func:`fleet.core.driver.drive` in tests: :meth:`submit` queues
+a request and returns; :meth:`advance` steps simulated time and returns the results that became
+ready.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
-from central.arbitration import Request, arbitrate
 from central.physical.cellvision import (
     CellClass,
     CellVisionConfig,
     CellVisionResult,
     classify_cells,
 )
+from central.physical.closed_loop import ClosedLoop
 from central.physical.control import (
     MAX_STOP_RADIUS_CELLS,
     STOP_RADIUS_MARGIN,
     ControllerConfig,
     min_stop_radius_m,
 )
-from central.physical.estop import EStopLatch
+from central.physical.estop_latch import EStopLatch
 from central.physical.radio import control_rate_hz
-from fleet.grid import Cell, Outcome, step_cell
-from fleet.learner import BlockReason, DynaAgent, DynaQAgent, LegStats
-from fleet.sim import apply_message
-from simworld.closed_loop import ClosedLoop
-from simworld.geometry import GridFrame
-from simworld.world import WHEEL_RADIUS_M, World
+from central.physical.world_port import WorldPort
+from fleet.core.arbitration import Request, arbitrate
+from fleet.core.driver import StepResult
+from fleet.core.geometry import GridFrame
+from fleet.core.grid import Cell, Outcome, step_cell
+from fleet.core.learner import BlockReason
+from fleet.core.robot import WHEEL_RADIUS_M
 
 LINKS = ("radio", "ideal")
-
-
-@dataclass(frozen=True)
-class StepResult:
-    """The answer to one submitted step (the fields of a step reply)."""
-
-    agent: int
-    seq: int
-    outcome: Outcome
-    #: The robot's cell after the step, as measured (camera or odometry).
-    cell: Cell
-    is_goal: bool = False
-    reason: BlockReason | None = None
-    must_yield: bool = True
-    #: The robot was lost by its localization; it has been stopped and the step failed.
-    lost: bool = False
-    #: Simulated time from the start of the move to its end (0 for an immediate answer).
-    duration_s: float = 0.0
-
-
-class StepExecutor(Protocol):
-    """What the step service and :func:`drive_agents` need of an executor."""
-
-    def submit(self, agent: int, action: int, seq: int) -> None: ...
-
-    def advance(self, dt_s: float) -> list[StepResult]: ...
-
-    @property
-    def sim_time_s(self) -> float: ...
 
 
 @dataclass
@@ -135,7 +106,7 @@ class _Move:
 
 
 class PhysicalExecutor:
-    """Executes agents' real steps on the robots of a :class:`~simworld.world.World`.
+    """Executes agents' real steps on the robots of a world (a ``WorldPort``).
 
     Agent ``k`` drives robot ``k``. ``rank`` is the priority order handed to the arbitration
     (``None``: seed1's rule, every robot in a conflict yields). ``link`` is ``radio`` (the
@@ -144,7 +115,7 @@ class PhysicalExecutor:
     (ground truth only feeds the ``min_distance_m`` statistic).
     """
 
-    def __init__(self, source: World, n_robots: int, cell_size_m: float, *,
+    def __init__(self, source: WorldPort, n_robots: int, cell_size_m: float, *,
                  grid_shape: tuple[int, int] | None = None,
                  rank: Mapping[int, int] | None = None, link: str = "radio",
                  camera_rate_hz: float = 10.0, loss_probability: float = 0.0,
@@ -443,100 +414,3 @@ class PhysicalExecutor:
             out.append(StepResult(k, move.seq, Outcome.MOVED, cell, cell == self.vision.goal,
                                   None, True, False, t - move.t0_s))
         return out
-
-
-# ------------------------------------------------------------------------------------ driver
-
-Agent = DynaAgent | DynaQAgent
-
-
-@dataclass
-class DriveResult:
-    """What :func:`drive_agents` did: per agent its legs, and whether it ran out of time."""
-
-    legs: list[list[LegStats]]
-    unfinished: list[bool]
-    results: int
-    sim_time_s: float
-    messages: int = 0
-
-
-def drive_agents(executor: StepExecutor, agents: Sequence[Agent], legs: int,
-                 max_sim_s: float, step_s: float = 0.1,
-                 max_decisions_per_leg: int = 100_000) -> DriveResult:
-    """Run ``agents`` (agent ``k`` on robot ``k``) until each has done ``legs`` legs.
-
-    The per-agent logic is :func:`fleet.sim.run_fleet`'s: decide; submit; observe the answer;
-    deliver the agent's messages at once to every other agent still running (a loss-free
-    channel); stop after the last leg, else plan; decide again. A wait (``-1``) still plans and
-    retries on the next advance. So a single agent sees exactly the grid run's outcomes when the
-    executor answers like the maze, and learns exactly the same tables. An agent stops, as
-    unfinished, after ``max_decisions_per_leg`` decisions in one leg or at ``max_sim_s``.
-    """
-    if legs < 1:
-        raise ValueError(f"legs must be at least 1, got {legs}")
-    n = len(agents)
-    seq = [0] * n
-    action = [-1] * n
-    waiting = [False] * n
-    done = [False] * n
-    stuck = [False] * n
-    results = 0
-    messages = 0
-    t_end = executor.sim_time_s + max_sim_s
-
-    def kick(k: int) -> None:
-        a = agents[k].decide()
-        if a < 0:
-            agents[k].plan()
-            return
-        seq[k] += 1
-        action[k] = a
-        waiting[k] = True
-        executor.submit(k, a, seq[k])
-
-    while not all(done) and executor.sim_time_s < t_end:
-        for k in range(n):
-            if not done[k] and not waiting[k]:
-                if agents[k].leg.decisions >= max_decisions_per_leg:
-                    done[k] = stuck[k] = True
-                    continue
-                kick(k)
-        got = executor.advance(0.0)
-        if not got:
-            got = executor.advance(step_s)
-        for r in got:
-            k = r.agent
-            if not waiting[k] or r.seq != seq[k]:
-                continue
-            waiting[k] = False
-            results += 1
-            agent = agents[k]
-            if r.outcome == Outcome.MOVED:
-                msgs = agent.observe(action[k], Outcome.MOVED, r.cell, r.is_goal)
-            elif r.outcome == Outcome.OBSTACLE:
-                msgs = agent.observe(action[k], Outcome.OBSTACLE)
-            else:
-                msgs = agent.observe(action[k], Outcome.BLOCKED,
-                                     reason=r.reason if r.reason is not None
-                                     else BlockReason.ROBOT_AHEAD, must_yield=r.must_yield)
-            for msg in msgs:
-                messages += 1
-                for j in range(n):
-                    if j != k and not done[j]:
-                        apply_message(agents[j], msg)
-            if agent.legs_done >= legs:
-                done[k] = True
-                lift = getattr(executor, "lift", None)
-                if lift is not None:
-                    lift(k)  # off the floor: a finished robot never blocks the others
-            else:
-                agent.plan()
-    out_legs = []
-    for k, agent in enumerate(agents):
-        lg = list(agent.completed[:legs])
-        if not done[k] or stuck[k]:
-            lg.append(agent.leg)
-        out_legs.append(lg)
-    unfinished = [stuck[k] or not done[k] for k in range(n)]
-    return DriveResult(out_legs, unfinished, results, executor.sim_time_s, messages)

@@ -3,8 +3,9 @@
 Every ``every_frames`` camera frames the recorder draws, on central's own camera image, the maze
 grid projected through the ground homography, the cells that cell vision found (obstacles red,
 goal green) and every tracked robot (circle, heading line, id), and keeps the picture. At the end
-it writes a few of them as PNG files, ``camera_overlay.png`` in the style of the papers'
-figures, and ``run.gif``, an animation of the whole run. Drawing uses OpenCV; the GIF uses
+it writes a few of them as PNG files, ``run.gif``, an animation of the whole run, and the data of
+the last picture (:data:`OVERLAY_DATA`), from which the applications draw seed1 Figure 3
+(``camera_overlay.png``). Drawing uses OpenCV; the GIF uses
 Pillow (which matplotlib brings).
 """
 
@@ -15,6 +16,9 @@ from typing import Any
 
 import cv2
 import numpy as np
+
+#: The recorded frame, grid lines and tracked poses of the run's last picture (``OUT/camera/``).
+OVERLAY_DATA = "overlay.npz"
 
 _COLORS_BGR = [(40, 40, 230), (230, 120, 30), (40, 180, 40), (200, 40, 200), (30, 200, 230),
                (120, 60, 160), (60, 120, 200), (160, 160, 40)]
@@ -72,7 +76,7 @@ class FrameRecorder:
         return img
 
     def write(self, executor: Any | None = None) -> list[Path]:
-        """Write the kept frames: a few PNGs, ``camera_overlay.png`` and ``run.gif``."""
+        """Write the kept frames: a few PNGs, the last picture's data and ``run.gif``."""
         if not self.frames:
             return []
         self.out.mkdir(parents=True, exist_ok=True)
@@ -83,19 +87,14 @@ class FrameRecorder:
             cv2.imwrite(str(p), self.frames[i])
             written.append(p)
         if executor is not None and self.last_raw is not None and self.last_poses_px is not None:
-            from fleet import plots
-
             lines = self.grid_lines_px(executor)
-            # The figure's data, so that `dynafleet plot` can draw it again without a fleet.
-            np.savez_compressed(self.out / plots.OVERLAY_DATA, image=self.last_raw,
+            # The figure's data: the applications draw seed1 Figure 3 from it (``dynafleet plot``
+            # and ``dynafleet run`` write camera_overlay.png), also long after the fleet is gone.
+            np.savez_compressed(self.out / OVERLAY_DATA, image=self.last_raw,
                                 grid_lines_px=np.asarray(lines, dtype=float).reshape(-1, 2, 2),
                                 poses_px=np.asarray(self.last_poses_px, dtype=float),
                                 robots=self.last_robots)
-            written.append(self.out / plots.OVERLAY_DATA)
-            written += plots.plot_camera_overlay(
-                self.last_raw, lines, self.last_poses_px,
-                [f"robot {k}" for k in self.last_robots],
-                self.out / "camera_overlay.png", title=plots.OVERLAY_TITLE)
+            written.append(self.out / OVERLAY_DATA)
         try:
             from PIL import Image
         except ImportError:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet.grid import DELTAS, Cell
+from fleet.core.grid import DELTAS, Cell
 
 FREE_CH, OBSTACLE_CH, GOAL_CH, START_CH = ".", "#", "G", "S"
 #: ``dynafleet maze generate`` writes at most this many starts (the physical world's robots).

@@ -26,9 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from fleet import messages as m
-from simworld.geometry import GridFrame
-from simworld.world import PHYSICS_DT_S, CameraInfo
+from fleet.core.geometry import CameraInfo, GridFrame
+from fleet.wire import messages as m
 
 
 class WorldUnavailable(RuntimeError):
@@ -51,6 +50,7 @@ class ZenohWorld:
         self.frame = GridFrame(info["rows"], info["cols"], info["cell_size_m"])
         self.camera = CameraInfo(**info["camera"])
         self.camera_hz: float = info["camera_hz"]
+        self.physics_dt_s: float = info["physics_dt_s"]
         self._fiducials = np.asarray(info["fiducials"], dtype=float).reshape(-1, 2)
         self._t: float = info["time"]
         self._truth = np.zeros((self.n_robots, 3))
@@ -81,7 +81,7 @@ class ZenohWorld:
     @property
     def sim_time_s(self) -> float:
         """Simulated time, including the steps queued for the next query."""
-        return self._t + self._steps * PHYSICS_DT_S
+        return self._t + self._steps * self.physics_dt_s
 
     def fiducials_ground(self) -> np.ndarray:
         return self._fiducials.copy()
@@ -116,8 +116,8 @@ class ZenohWorld:
         one) like :meth:`simworld.world.World.step`; sent with the next query."""
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
-        n = max(1, round(dt_s / PHYSICS_DT_S))
-        max_steps = int(m.MAX_STEP_S / PHYSICS_DT_S)  # a query carries a bounded step
+        n = max(1, round(dt_s / self.physics_dt_s))
+        max_steps = int(m.MAX_STEP_S / self.physics_dt_s)  # a query carries a bounded step
         while n > 0:
             if self._steps >= max_steps:
                 self._flush()
@@ -127,12 +127,12 @@ class ZenohWorld:
 
     def _flush(self) -> None:
         """Send the queued steps (and commands) now."""
-        self._query("step", self._steps * PHYSICS_DT_S)
+        self._query("step", self._steps * self.physics_dt_s)
 
     def render(self) -> np.ndarray:
         """The camera image ``(H, W, 3)`` uint8 at the current sim time (after the queued
         commands and steps, which go with the same query)."""
-        frame = self._query("render", self._steps * PHYSICS_DT_S)
+        frame = self._query("render", self._steps * self.physics_dt_s)
         _, _, img = m.decode_frame(frame, (self.camera.height_px, self.camera.width_px))
         return np.asarray(img)
 

@@ -1,4 +1,4 @@
-"""The Dyna learners of one robot agent (SPEC §3-6; seed2 §2, seed1 §2).
+"""The learning agents: Dyna-AC as the papers write it, and Dyna-Q (DESIGN §3-6, seed2 §2).
 
 :class:`DynaAgent` is Dyna-AC as the papers write it: a world model, two evaluation tables
 ``E[leg, row, col]`` (outward, return), a policy ``w[row, col, action]``, Boltzmann choice over the
@@ -21,162 +21,32 @@ same seed gives the same agent in any process. Pure code: no I/O, no clock.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
-from fleet import kernels
-from fleet.grid import DELTAS, N_ACTIONS, OPPOSITE, Cell, CellState, Outcome, neighbour_table
-from fleet.symmetric import transform_policy
+from fleet.core import kernels
+from fleet.core.grid import N_ACTIONS, OPPOSITE, Cell, CellState, Outcome, neighbour_table
+from fleet.core.learner import (
+    OUTWARD,
+    RETURN,
+    BlockReason,
+    Discovery,
+    DiscoveryKind,
+    LearnerConfig,
+    LegStats,
+    Message,
+    PolicyValue,
+)
+from fleet.core.symmetric import transform_policy
 
 # Plain ints for the hot paths (IntEnum attribute access is slow in CPython 3.11).
 _UNKNOWN, _FREE, _OCCUPIED = int(CellState.UNKNOWN), int(CellState.FREE), int(CellState.OCCUPIED)
 _MOVED, _OBSTACLE, _BLOCKED = int(Outcome.MOVED), int(Outcome.OBSTACLE), int(Outcome.BLOCKED)
 _OPP = tuple(int(v) for v in OPPOSITE)
 
-OUTWARD, RETURN = 0, 1
 
-
-class BlockReason(IntEnum):
-    """Why central answered ``blocked`` (SPEC §6)."""
-
-    SAME_TARGET = 0  # two or more robots asked for the same cell: a deadlock
-    SWAP = 1  # two robots face to face asked for each other's cell: a deadlock
-    ROBOT_AHEAD = 2  # another robot stands in the target cell (the onboard sensor sees it)
-
-
-class DiscoveryKind(IntEnum):
-    OBSTACLE = 0
-    GOAL = 1
-
-
-@dataclass(frozen=True)
-class Discovery:
-    """An obstacle or the goal found by a real step (published to the fleet)."""
-
-    cell: Cell
-    kind: DiscoveryKind
-
-
-@dataclass(frozen=True)
-class PolicyValue:
-    """The policy value of a real transition, in the outward frame (see SPEC §5)."""
-
-    cell: Cell
-    action: int
-    value: float
-
-
-Message = Discovery | PolicyValue
-
-
-@dataclass(frozen=True)
-class LearnerConfig:
-    """Parameters of one agent's learner. Paper values from seed1 §4 unless said otherwise."""
-
-    learner: str = "dyna-ac"
-    """``dyna-ac`` (the papers) or ``dyna-q`` (Sutton & Barto's tabular baseline)."""
-    alpha: float = 4.0
-    """Policy learning rate (seed1: 4)."""
-    beta: float = 0.1
-    """Evaluation learning rate (seed1: 0.1)."""
-    gamma: float = 0.9
-    """Discount (seed1: 0.9)."""
-    planning: int = 100
-    """Hypothetical steps after every real step (seed1: 100, seed2: 50)."""
-    symmetric: bool = True
-    """Walk back to the start learning (seed1 §2.2); off: put back on the start after a leg."""
-    merge: str = "mirrored"
-    """``mirrored``: exchange policy values in the outward frame (SPEC §5); ``literal``: as is."""
-    share_free: bool = True
-    """Record both cells of a received transition as FREE in the receiver's world model."""
-    actor: str = "bounded"
-    """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in
-    ``[-w_max, w_max]`` so every executable action keeps a probability of at least
-    ``exp(-2 w_max) / 4`` (see :func:`min_action_probability`)."""
-    w_max: float = 3.0
-    """Bound on policy values with ``actor='bounded'``."""
-    escape: str = "retreat"
-    """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower
-    priority yields and retreats on a non-backtracking random walk for a random number of steps
-    drawn from a window that doubles with every repeated conflict (binary exponential backoff)."""
-    hold_conflicts: int = 2
-    """With ``retreat``: a robot with priority yields too after this many conflicts in a row."""
-    backoff_max_exp: int = 6
-    """The retreat window is at most ``2**backoff_max_exp`` steps."""
-    epsilon: float = 0.1
-    """Dyna-Q exploration rate."""
-    q_alpha: float = 0.5
-    """Dyna-Q step size."""
-
-    def __post_init__(self) -> None:
-        if self.learner not in ("dyna-ac", "dyna-q"):
-            raise ValueError(f"learner must be 'dyna-ac' or 'dyna-q', got {self.learner!r}")
-        if self.merge not in ("mirrored", "literal"):
-            raise ValueError(f"merge must be 'mirrored' or 'literal', got {self.merge!r}")
-        if self.actor not in ("paper", "bounded"):
-            raise ValueError(f"actor must be 'paper' or 'bounded', got {self.actor!r}")
-        if self.escape not in ("paper", "retreat"):
-            raise ValueError(f"escape must be 'paper' or 'retreat', got {self.escape!r}")
-        for name in ("alpha", "beta", "q_alpha", "w_max"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {v}")
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
-        if not 0 <= self.planning <= 1_000_000:
-            raise ValueError(f"planning must be in 0..1000000, got {self.planning}")
-        if not 0 <= self.hold_conflicts <= 1000:
-            raise ValueError(f"hold_conflicts must be in 0..1000, got {self.hold_conflicts}")
-        if not 0 <= self.backoff_max_exp <= 16:
-            raise ValueError(f"backoff_max_exp must be in 0..16, got {self.backoff_max_exp}")
-
-    def with_(self, **changes: Any) -> LearnerConfig:
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-#: ``paper``: the algorithm exactly as the papers write it. ``default``: dynafleet's measured
-#: improvements (README, "What the paper algorithm gets wrong").
-PRESETS: dict[str, LearnerConfig] = {
-    "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False),
-    "default": LearnerConfig(),
-}
-
-
-def min_action_probability(w_max: float) -> float:
-    """Lower bound of any executable action's Boltzmann probability with ``|w| <= w_max``."""
-    return float(np.exp(-2.0 * w_max) / N_ACTIONS)
-
-
-@dataclass
-class LegStats:
-    """Counters of one leg (one trial of seed2; half a trial of seed1)."""
-
-    leg: int
-    direction: int
-    steps: int = 0
-    decisions: int = 0
-    obstacle_hits: int = 0
-    escapes: int = 0
-    deadlocks: int = 0
-    robot_blocks: int = 0
-    waits: int = 0
-    planning_updates: int = 0
-    values_merged: int = 0
-    messages_sent: int = 0
-    messages_lost: int = 0
-    finished: bool = False
-    visits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-
-class _AgentBase:
+class AgentBase:
     """World model, legs, escape rule and bookkeeping shared by both learners."""
 
     def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
@@ -204,12 +74,13 @@ class _AgentBase:
         self.legs_done = 0
         self.leg = self._new_leg()
         self.completed: list[LegStats] = []
-        # Escape state (SPEC §6).
-        self._escape_left = 0
-        self._escape_blocked = -1
-        self._escape_last = -1
-        self._conflicts = 0
-        self._escape_pending = False
+        # Escape state (DESIGN §6): steps of the retreat left, the action that was blocked, the
+        # last retreat step, conflicts in a row, and whether the step in flight is a retreat.
+        self.escape_left = 0
+        self.escape_blocked = -1
+        self.escape_last = -1
+        self.conflicts = 0
+        self.escape_pending = False
         self.first_goal_snapshot: dict[str, np.ndarray] | None = None
 
     # -- geometry -------------------------------------------------------------------------------
@@ -261,6 +132,17 @@ class _AgentBase:
         self._mark_free(flat)
         return True
 
+    def know_free(self, cell: Cell) -> bool:
+        """Record ``cell`` as FREE in the world model (a known obstacle stays); True if news."""
+        return self._mark_free(self._checked_flat(cell))
+
+    def relocate(self, cell: Cell) -> None:
+        """Stand on ``cell`` because the world's record says so (after a restart, or a move the
+        camera measured elsewhere): the cell is known FREE, nothing is learned."""
+        flat = self._checked_flat(cell)
+        self._mark_free(flat)
+        self.pos = flat
+
     def world_model(self) -> np.ndarray:
         """``[rows, cols]`` of 0 unknown, 1 free, 2 obstacle."""
         return self.model.reshape(self.rows, self.cols).copy()
@@ -286,9 +168,9 @@ class _AgentBase:
 
     # -- escape rule (SPEC §6) ------------------------------------------------------------------
     def _escape_action(self) -> int:
-        cand = [a for a in self.executable() if a != self._escape_blocked]
-        if self.config.escape == "retreat" and self._escape_last >= 0 and len(cand) > 1:
-            back = int(OPPOSITE[self._escape_last])
+        cand = [a for a in self.executable() if a != self.escape_blocked]
+        if self.config.escape == "retreat" and self.escape_last >= 0 and len(cand) > 1:
+            back = int(OPPOSITE[self.escape_last])
             if back in cand:
                 cand.remove(back)
         if not cand:
@@ -301,37 +183,37 @@ class _AgentBase:
         else:
             self.leg.robot_blocks += 1
         if self.config.escape == "paper":
-            self._escape_left = 1
-            self._escape_blocked = action
-            self._escape_last = -1
+            self.escape_left = 1
+            self.escape_blocked = action
+            self.escape_last = -1
             return
-        self._conflicts += 1
-        if not must_yield and self._conflicts <= self.config.hold_conflicts:
+        self.conflicts += 1
+        if not must_yield and self.conflicts <= self.config.hold_conflicts:
             return  # the robot with priority keeps to its policy while the other makes way
         # Yield: the robot of lower priority at once; the one with priority too once it has
         # been held up ``hold_conflicts`` times in a row (the other robot may have no way out).
-        window = 2 ** min(self._conflicts, self.config.backoff_max_exp)
-        self._escape_left = 1 + int(self.rng.random() * window) % window
-        self._escape_blocked = action
-        self._escape_last = -1
+        window = 2 ** min(self.conflicts, self.config.backoff_max_exp)
+        self.escape_left = 1 + int(self.rng.random() * window) % window
+        self.escape_blocked = action
+        self.escape_last = -1
 
     @property
     def escaping(self) -> bool:
-        return self._escape_left > 0
+        return self.escape_left > 0
 
     # -- the step loop --------------------------------------------------------------------------
     def decide(self) -> int:
         """The action of the next real step, or -1 to wait this round."""
         self.leg.decisions += 1
-        if self._escape_left > 0:
+        if self.escape_left > 0:
             a = self._escape_action()
-            self._escape_pending = True
+            self.escape_pending = True
             if a < 0:
-                self._escape_left -= 1
+                self.escape_left -= 1
                 self.leg.waits += 1
                 return -1
             return a
-        self._escape_pending = False
+        self.escape_pending = False
         a = self._policy_action()
         if a < 0:
             self.leg.waits += 1
@@ -350,21 +232,21 @@ class _AgentBase:
         """
         if not 0 <= action < N_ACTIONS:
             raise ValueError(f"action must be in 0..3, got {action}")
-        escaping = self._escape_pending
+        escaping = self.escape_pending
         out: list[Message] = []
         x = self.pos
         y = int(self.nbr[x, action])
         if outcome == _OBSTACLE:
             self.leg.obstacle_hits += 1
             if escaping:
-                self._escape_left -= 1
-                self._escape_blocked = action
+                self.escape_left -= 1
+                self.escape_blocked = action
             if y >= 0 and self._mark_occupied(y):
                 out.append(Discovery(self.cell_of(y), DiscoveryKind.OBSTACLE))
             return out
         if outcome == _BLOCKED:
             if escaping:
-                self._escape_left -= 1
+                self.escape_left -= 1
             self._on_blocked(action, reason, must_yield)
             return out
         if outcome != _MOVED:
@@ -386,11 +268,11 @@ class _AgentBase:
         self.leg.visits[y] += 1
         if escaping:
             self.leg.escapes += 1
-            self._escape_left -= 1
-            self._escape_blocked = -1
-            self._escape_last = action
+            self.escape_left -= 1
+            self.escape_blocked = -1
+            self.escape_last = action
         else:
-            self._conflicts = 0
+            self.conflicts = 0
             msg = self._learn(x, action, y)
             if msg is not None:
                 out.append(msg)
@@ -409,8 +291,8 @@ class _AgentBase:
         self.leg.finished = True
         self.completed.append(self.leg)
         self.legs_done += 1
-        self._escape_left = 0
-        self._conflicts = 0
+        self.escape_left = 0
+        self.conflicts = 0
         if self.config.symmetric:
             self._turn_around()
             self.direction = RETURN if self.direction == OUTWARD else OUTWARD
@@ -436,16 +318,16 @@ class _AgentBase:
     # -- checkpoints ----------------------------------------------------------------------------
     _STATE_ARRAYS: tuple[str, ...] = ("model", "free_cells", "slot")
     _STATE_SCALARS: tuple[str, ...] = ("goal", "start", "n_free", "pos", "direction", "legs_done",
-                                       "_escape_left", "_escape_blocked", "_escape_last",
-                                       "_conflicts")
+                                       "escape_left", "escape_blocked", "escape_last",
+                                       "conflicts")
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this agent is (tables, model, rng)."""
         state: dict[str, Any] = {k: getattr(self, k).copy() for k in self._STATE_ARRAYS}
         state.update({k: int(getattr(self, k)) for k in self._STATE_SCALARS})
         state["rng"] = self.rng.bit_generator.state
-        state["leg"] = _leg_to_dict(self.leg)
-        state["completed"] = [_leg_to_dict(s) for s in self.completed]
+        state["leg"] = self.leg.state()
+        state["completed"] = [s.state() for s in self.completed]
         state["shape"] = [self.rows, self.cols]
         state["agent_id"] = self.agent_id
         state["config"] = self.config.to_dict()
@@ -462,26 +344,14 @@ class _AgentBase:
         for k in self._STATE_SCALARS:
             setattr(self, k, int(state[k]))
         self.rng.bit_generator.state = state["rng"]
-        self.leg = _leg_from_dict(state["leg"])
-        self.completed = [_leg_from_dict(d) for d in state["completed"]]
+        self.leg = LegStats.from_state(state["leg"])
+        self.completed = [LegStats.from_state(d) for d in state["completed"]]
         first = state.get("first_goal")
         self.first_goal_snapshot = (None if first is None else
                                     {k: np.asarray(v).copy() for k, v in first.items()})
 
 
-def _leg_to_dict(s: LegStats) -> dict[str, Any]:
-    d = {f.name: getattr(s, f.name) for f in fields(s)}
-    d["visits"] = s.visits.copy()
-    return d
-
-
-def _leg_from_dict(d: dict[str, Any]) -> LegStats:
-    d = dict(d)
-    d["visits"] = np.asarray(d["visits"], dtype=np.int64).copy()
-    return LegStats(**d)
-
-
-class DynaAgent(_AgentBase):
+class DynaAgent(AgentBase):
     """Dyna-AC with symmetric and cooperative learning (seed2 §2, seed1 §2)."""
 
     def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
@@ -491,7 +361,7 @@ class DynaAgent(_AgentBase):
         self.w = np.zeros((self.n_cells, N_ACTIONS))
         self._actor = kernels.ACTOR_PAPER if config.actor == "paper" else kernels.ACTOR_BOUNDED
 
-    _STATE_ARRAYS = _AgentBase._STATE_ARRAYS + ("E", "w")
+    _STATE_ARRAYS = AgentBase._STATE_ARRAYS + ("E", "w")
 
     def _policy_action(self) -> int:
         return int(kernels.boltzmann_choice(self.w[self.pos], self.nbr[self.pos], self.model,
@@ -556,7 +426,7 @@ class DynaAgent(_AgentBase):
         return self.E.reshape(2, self.rows, self.cols)
 
 
-class DynaQAgent(_AgentBase):
+class DynaQAgent(AgentBase):
     """Tabular Dyna-Q (Sutton & Barto 2018, §8.2): epsilon-greedy, one Q table per leg direction.
 
     Cooperation shares discoveries only (Q values are not merged); symmetric learning switches to
@@ -571,8 +441,8 @@ class DynaQAgent(_AgentBase):
         self.pairs = np.zeros(self.n_cells * N_ACTIONS, dtype=np.int64)
         self.n_pairs = 0
 
-    _STATE_ARRAYS = _AgentBase._STATE_ARRAYS + ("Q", "next_cell", "pairs")
-    _STATE_SCALARS = _AgentBase._STATE_SCALARS + ("n_pairs",)
+    _STATE_ARRAYS = AgentBase._STATE_ARRAYS + ("Q", "next_cell", "pairs")
+    _STATE_SCALARS = AgentBase._STATE_SCALARS + ("n_pairs",)
 
     def _policy_action(self) -> int:
         acts = self.executable()
@@ -615,20 +485,11 @@ class DynaQAgent(_AgentBase):
         return self.Q.max(axis=2).reshape(2, self.rows, self.cols)
 
 
+Agent = DynaAgent | DynaQAgent
+
+
 def make_agent(agent_id: int, shape: tuple[int, int], start: Cell, config: LearnerConfig,
-               rng: np.random.Generator) -> DynaAgent | DynaQAgent:
+               rng: np.random.Generator) -> Agent:
     if config.learner == "dyna-q":
         return DynaQAgent(agent_id, shape, start, config, rng)
     return DynaAgent(agent_id, shape, start, config, rng)
-
-
-def agent_rng(seed: int, run: int, agent: int) -> np.random.Generator:
-    """The agent's generator: the same ``(seed, run, agent)`` gives the same stream anywhere."""
-    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(run, agent)))
-
-
-__all__ = [
-    "DELTAS", "OUTWARD", "RETURN", "BlockReason", "Discovery", "DiscoveryKind", "DynaAgent",
-    "DynaQAgent", "LearnerConfig", "LegStats", "Message", "PRESETS", "PolicyValue", "agent_rng",
-    "make_agent", "min_action_probability",
-]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fleet.grid import DELTAS, N_ACTIONS, OPPOSITE
+from fleet.core.grid import DELTAS, N_ACTIONS, OPPOSITE
 
 
 def transform_policy(w: np.ndarray, occupied: np.ndarray) -> np.ndarray:

@@ -1,8 +1,10 @@
-"""In-process closed loop: world + camera + central's physical layer (SPEC §7), for tests/benches.
+"""Central's closed loop: camera, tracking, control and radio around one world (SPEC §7).
 
-The deployed system runs simworld and central as separate processes over zenoh; this harness
-wires the same pieces together in one process, without transport, so that the physical layer can
-be tested and measured deterministically: camera frames at ``camera_rate_hz`` of simulated time,
+Per camera period of simulated time: the radio deliveries reach the wheels at their delivery
+times, the world renders, the tracker measures every robot and every controller computes its
+next command. The world is any :class:`~central.physical.world_port.WorldPort`: the world
+process over zenoh in the deployed system, an in-process pybullet world in tests and benchmarks,
+so the loop is deterministic wherever it runs. The pieces: camera frames at ``camera_rate_hz``,
 calibration from the first frame, :class:`~central.physical.tracking.Tracker`, one
 :class:`~central.physical.control.HeadingPositionController` per robot, the
 :class:`~central.physical.separation.SeparationGuard` and the
@@ -28,15 +30,14 @@ from central.physical.control import ControllerConfig, HeadingPositionController
 from central.physical.radio import RadioLink
 from central.physical.separation import SeparationGuard
 from central.physical.tracking import Tracker, TrackResult
-from simworld.geometry import Cell
-from simworld.world import (
+from central.physical.world_port import WorldPort
+from fleet.core.geometry import Cell
+from fleet.core.robot import (
     CUE_HALF_WIDTH_M,
-    PHYSICS_DT_S,
     PLATE_HEIGHT_M,
     ROBOT_DIAMETER_M,
     ROBOT_RADIUS_M,
     WHEEL_RADIUS_M,
-    World,
     robot_hue_deg,
 )
 
@@ -57,9 +58,9 @@ class LoopStats:
 
 
 class ClosedLoop:
-    """Drive the robots of a :class:`World` to cell centers through camera, tracker and radio."""
+    """Drive the robots of a world to cell centers through camera, tracker and radio."""
 
-    def __init__(self, world: World, camera_rate_hz: float = 30.0, ideal_link: bool = False,
+    def __init__(self, world: WorldPort, camera_rate_hz: float = 30.0, ideal_link: bool = False,
                  loss_probability: float = 0.0, controller: ControllerConfig | None = None,
                  guard_margin_m: float | None = 0.04, seed: int = 0,
                  use_ground_truth: bool = False, halt_lost: bool = False) -> None:
@@ -135,21 +136,21 @@ class ClosedLoop:
         for d in self.link.poll(t_s):
             tb = self._broadcast_at_s
             if tb is not None and tb <= d.t_s:
-                if tb - self.world.sim_time_s >= PHYSICS_DT_S / 2.0:
+                if tb - self.world.sim_time_s >= self.world.physics_dt_s / 2.0:
                     self.world.step(tb - self.world.sim_time_s)
                 self._apply_broadcast()
             dt = d.t_s - self.world.sim_time_s
-            if dt >= PHYSICS_DT_S / 2.0:
+            if dt >= self.world.physics_dt_s / 2.0:
                 self.world.step(dt)
             self.world.set_wheel_speeds(d.robot, *d.command)
             self.stats.deliveries[d.robot] += 1
         tb = self._broadcast_at_s
         if tb is not None and tb <= t_s:
-            if tb - self.world.sim_time_s >= PHYSICS_DT_S / 2.0:
+            if tb - self.world.sim_time_s >= self.world.physics_dt_s / 2.0:
                 self.world.step(tb - self.world.sim_time_s)
             self._apply_broadcast()
         dt = t_s - self.world.sim_time_s
-        if dt >= PHYSICS_DT_S / 2.0:
+        if dt >= self.world.physics_dt_s / 2.0:
             self.world.step(dt)
 
     def step_frame(self) -> np.ndarray:

@@ -16,8 +16,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from fleet.grid import Cell
-from fleet.learner import BlockReason
+from fleet.core.grid import Cell
+from fleet.core.learner import BlockReason
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import numpy as np
 
 Cell = tuple[int, int]
 
-#: yaw (rad) of each action, in the order of ``fleet.grid.Action`` (LEFT, RIGHT, UP, DOWN).
+#: yaw (rad) of each action, in the order of ``fleet.core.grid.Action`` (LEFT, RIGHT, UP, DOWN).
 ACTION_YAW_RAD = (math.pi, 0.0, math.pi / 2.0, -math.pi / 2.0)
 
 
@@ -112,3 +112,25 @@ def fiducial_layout(frame: GridFrame) -> np.ndarray:
         (-o, h / 2.0),
     ]
     return np.array(pts, dtype=float)
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    """The camera as built: pose, lens and image size (ground frame, metres, degrees)."""
+
+    eye_m: tuple[float, float, float]
+    target_m: tuple[float, float, float]
+    up: tuple[float, float, float]
+    fov_y_deg: float
+    width_px: int
+    height_px: int
+    near_m: float
+    far_m: float
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """Pinhole matrix ``K`` (pixels; image row 0 at the top), square pixels."""
+        f = 0.5 * self.height_px / math.tan(math.radians(self.fov_y_deg) / 2.0)
+        return np.array([[f, 0.0, self.width_px / 2.0],
+                         [0.0, f, self.height_px / 2.0],
+                         [0.0, 0.0, 1.0]])

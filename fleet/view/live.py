@@ -1,7 +1,7 @@
 """The live view: a read-only web page of a running fleet (issue 5, SPEC §9).
 
 A :class:`ViewServer` serves, on the standard library's threading HTTP server, one page
-(``view_page.html``: plain HTML, JavaScript and canvas, no build step, nothing from a CDN) and the
+(``page.html``: plain HTML, JavaScript and canvas, no build step, nothing from a CDN) and the
 latest :class:`ViewState` snapshot as JSON (``/state``), as Server-Sent Events (``/events``, one
 event per new version, at most ``max_push_hz``) and, when a physical executor provides one, the
 latest camera frame with its overlay (``/camera.jpg``; ``camera_seq`` in the state counts the
@@ -9,9 +9,10 @@ frames, so the page fetches each new one once). It binds to loopback unless told
 answers ``GET``/``HEAD`` only.
 
 Sources fill the state: :class:`SimSource` is an ``on_round`` callback of
-:func:`fleet.sim.run_fleet` (the in-process fleet, every table visible); :class:`ZenohSource`
+:func:`fleet.core.sim.run_fleet` (the in-process fleet, every table visible); :class:`ZenohSource`
 listens to a distributed fleet's progress, liveliness, central's status (positions, legs,
-counters) and each agent's :class:`fleet.messages.AgentView` (its tables, a few times a second).
+counters) and each agent's :class:`fleet.wire.messages.AgentView` (its tables, a few times a
+second).
 The snapshot schema (JSON)::
 
     {"version": int, "fleet": str, "executor": "grid"|"physical", "shape": [rows, cols],
@@ -30,7 +31,7 @@ the leg it is on. Snapshots may hold numpy arrays; they become JSON only when so
 fleet that nobody watches pays for a few array copies per period, no more. Float arrays go out as
 integers in units of ``1 / value_scale`` (the document carries ``"value_scale": 1000``).
 
-Run ``python -m central.view --maze mazes/two_robot.maze --agents 2 --port 8080`` for an
+Run ``python -m fleet.view.live --maze mazes/two_robot.maze --agents 2 --port 8080`` for an
 in-process demo fleet slowed down for a human.
 """
 
@@ -52,9 +53,9 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from fleet.transport import undeclare_all
+from fleet.wire.session import undeclare_all
 
-PAGE_PATH = Path(__file__).with_name("view_page.html")
+PAGE_PATH = Path(__file__).with_name("page.html")
 #: Float arrays (``w``, ``E``) travel as integers of value * VALUE_SCALE (the page draws, it does
 #: not learn: three decimals are plenty); the document says so in ``value_scale``.
 VALUE_SCALE = 1000
@@ -433,7 +434,7 @@ def _cell(c: Any) -> list[int] | None:
 
 
 def maze_fields(maze: Any) -> dict[str, Any]:
-    """``shape``, ``goal`` and ``obstacles_truth`` of a :class:`fleet.maze.Maze`."""
+    """``shape``, ``goal`` and ``obstacles_truth`` of a :class:`fleet.core.maze.Maze`."""
     return {"shape": [maze.rows, maze.cols], "goal": _cell(maze.goal),
             "obstacles_truth": np.argwhere(maze.obstacles).tolist()}
 
@@ -465,7 +466,7 @@ class _LegTotals:
 
 def agent_snapshot(agent: Any, alive: bool = True, finished: bool = False,
                    tables: bool = True, totals: _LegTotals | None = None) -> dict[str, Any]:
-    """One agent's record from a learner (:class:`fleet.learner.DynaAgent` or ``DynaQAgent``)."""
+    """One agent's record from a learner (``DynaAgent`` or ``DynaQAgent``)."""
     if totals is None:
         totals = _LegTotals()
     totals.add(agent.completed)
@@ -491,7 +492,7 @@ def agent_snapshot(agent: Any, alive: bool = True, finished: bool = False,
 
 
 class SimSource:
-    """``on_round`` callback of :func:`fleet.sim.run_fleet` that feeds a :class:`ViewState`.
+    """``on_round`` callback of :func:`fleet.core.sim.run_fleet` that feeds a :class:`ViewState`.
 
     Snapshots at most every ``period_s`` of wall time (and on the first round); ``delay_s`` sleeps
     after every round so a human can follow the demo; ``stop`` (when set) ends the run by raising
@@ -541,10 +542,11 @@ class SimSource:
 class ZenohSource:
     """Feeds a :class:`ViewState` from a distributed fleet over an open zenoh session.
 
-    Listens to every agent's ``Progress`` (:func:`fleet.messages.key_progress`) and tables
-    (:class:`fleet.messages.AgentView` on :func:`fleet.messages.key_view`), the agents' and
+    Listens to every agent's ``Progress`` (:func:`fleet.wire.messages.key_progress`) and tables
+    (:class:`fleet.wire.messages.AgentView` on :func:`fleet.wire.messages.key_view`), the
+    agents' and
     central's liveliness tokens, and asks central's status (``query``, by default
-    :func:`central.service.query_status`) every ``period_s`` from its own thread. An agent whose
+    :func:`fleet.wire.queries.query_status`) every ``period_s`` from its own thread. An agent whose
     token has been gone for ``debounce_s`` is shown dead (a router restart drops and restores
     every token at once); central is shown unreachable while its status query goes unanswered
     and recovers when it answers again. ``model``, ``w`` and ``E`` are null until an agent's
@@ -557,7 +559,7 @@ class ZenohSource:
                  shape: tuple[int, int] | None = None, agents: int | None = None,
                  executor: str = "grid", period_s: float = 0.5, debounce_s: float = 0.5,
                  query: Callable[[], Any] | None = None, query_timeout_s: float = 1.0) -> None:
-        from fleet import messages as m
+        from fleet.wire import messages as m
 
         self._m = m
         self.state = state
@@ -575,7 +577,7 @@ class ZenohSource:
                 self.n_agents = len(maze.starts)
         if query is None:
             def query() -> Any:
-                from central.service import query_status
+                from fleet.wire.queries import query_status
                 return query_status(session, self.fleet, query_timeout_s)
         self._query = query
         self._lock = threading.Lock()
@@ -590,7 +592,7 @@ class ZenohSource:
         self.rejected = 0
         self.rejections = m.Rejections()
         self.views: dict[int, Any] = {}
-        """The latest :class:`fleet.messages.AgentView` of each agent."""
+        """The latest :class:`fleet.wire.messages.AgentView` of each agent."""
         self._view_shape: tuple[int, int] | None = None
         self.views_stale = 0
         self._wake = threading.Event()
@@ -844,12 +846,12 @@ def jpeg_from_rgb(frame: np.ndarray, quality: int = 80) -> bytes:
 # -- demo -------------------------------------------------------------------------------------
 
 def demo_main(argv: list[str] | None = None) -> int:
-    """An in-process grid fleet (:func:`fleet.sim.run_fleet`) served live, slowed for a human."""
-    from fleet.learner import PRESETS
-    from fleet.maze import MazeError, load_maze
-    from fleet.sim import run_fleet
+    """An in-process grid fleet (``run_fleet``) served live, slowed for a human."""
+    from fleet.core.learner import PRESETS
+    from fleet.core.maze import MazeError, load_maze
+    from fleet.core.sim import run_fleet
 
-    p = argparse.ArgumentParser(prog="python -m central.view",
+    p = argparse.ArgumentParser(prog="python -m fleet.view.live",
                                 description="Live view of an in-process grid fleet.")
     p.add_argument("--maze", default="mazes/two_robot.maze")
     p.add_argument("--agents", type=int, default=2)
@@ -871,7 +873,7 @@ def demo_main(argv: list[str] | None = None) -> int:
         state = ViewState()
         server = ViewServer(state, a.host, a.port, allow_remote=a.allow_remote).start()
     except (MazeError, ValueError, OSError) as exc:
-        print(f"central.view: {exc}", file=sys.stderr)
+        print(f"fleet.view.live: {exc}", file=sys.stderr)
         return 2
     print(f"live view at {server.url}  (Ctrl-C to stop)", flush=True)
     source = SimSource(state, maze, fleet=maze.name, legs=a.trials, period_s=a.period,
@@ -886,7 +888,7 @@ def demo_main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     except (MazeError, ValueError) as exc:
-        print(f"central.view: {exc}", file=sys.stderr)
+        print(f"fleet.view.live: {exc}", file=sys.stderr)
         return 2
     finally:
         server.close()

@@ -419,7 +419,7 @@ def decode(data: bytes | bytearray, expect: type | tuple[type, ...] | None = Non
 
 # -- the world's wire format (SPEC §7, §8) ------------------------------------------------------
 #
-# The world process and central's :mod:`central.physical.zenoh_source` speak msgpack maps with
+# The world process and central's :mod:`central.physical.zenoh_world` speak msgpack maps with
 # the same ``v`` / ``t`` / ``q`` header as the fleet's messages, but their own size limits (a
 # camera frame is far larger than a fleet message). Frames carry raw RGB bytes and their shape.
 
@@ -615,7 +615,8 @@ def encode_world_info(info: dict[str, Any]) -> bytes:
 
 
 def decode_world_info(data: bytes | bytearray) -> dict[str, Any]:
-    """The world's description: ``n_robots``, ``rows``, ``cols``, ``cell_size_m``, ``camera``
+    """The world's description: ``n_robots``, ``rows``, ``cols``, ``cell_size_m``, ``camera``,
+    ``physics_dt_s``
     (the fields of :class:`simworld.world.CameraInfo`), ``fiducials`` and ``time``."""
     d = _unpack_map(data, MAX_WORLD_BYTES)
     _tag(d, "winfo")
@@ -624,9 +625,10 @@ def decode_world_info(data: bytes | bytearray) -> dict[str, Any]:
                            "cols": _int(d, "cols", 1, MAX_SIDE),
                            "cell_size_m": _float(d, "cell_size_m", 100.0),
                            "camera_hz": _float(d, "camera_hz", 1000.0),
+                           "physics_dt_s": _float(d, "physics_dt_s", 1.0),
                            "time": _float(d, "time", 1e9)}
-    if out["cell_size_m"] <= 0 or out["camera_hz"] <= 0:
-        raise Rejected("out_of_range", "cell_size_m and camera_hz must be positive")
+    if out["cell_size_m"] <= 0 or out["camera_hz"] <= 0 or out["physics_dt_s"] <= 0:
+        raise Rejected("out_of_range", "cell_size_m, camera_hz and physics_dt_s must be positive")
     cam = d.get("camera")
     if not isinstance(cam, dict):
         raise Rejected("bad_field", "'camera' is not a map")

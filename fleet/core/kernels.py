@@ -6,8 +6,8 @@ compiled with numba or run as plain Python (``fn.py_func``). That is what makes 
 deterministic across processes and lets the benchmark compare both on identical work.
 
 Layouts: cells are flat indices ``row * cols + col``; ``nbr[cell, a]`` is the neighbour by action
-``a`` or -1 off the grid; ``model[cell]`` holds :class:`fleet.grid.CellState` values; ``E`` is one
-evaluation table ``[cells]``; ``w`` is the policy ``[cells, 4]``.
+``a`` or -1 off the grid; ``model[cell]`` holds :class:`fleet.core.grid.CellState` values;
+``E`` is one evaluation table ``[cells]``; ``w`` is the policy ``[cells, 4]``.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ UNKNOWN = 0
 FREE = 1
 OCCUPIED = 2
 
-#: Actor updates (SPEC §3 and dynafleet's variant, see fleet.learner for the reasoning).
+#: Actor updates (SPEC §3 and dynafleet's variant, see fleet.core.learner for the reasoning).
 ACTOR_PAPER = 0  # w[x,a] += alpha * delta                       (seed2 §2.3 step 9)
 ACTOR_BOUNDED = 1  # w[x,a] += alpha * delta, then w[x,a] kept in [-w_max, w_max]
 

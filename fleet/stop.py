@@ -1,8 +1,8 @@
 """``dynafleet stop [--release]``: raise or release the fleet's emergency stop (SPEC §7).
 
-Sends an :class:`fleet.messages.EStop` as a query on the fleet's stop key
-(:func:`fleet.messages.key_estop`). Central's physical executor engages (or releases) its
-:class:`central.physical.estop.EStopLatch` for the named source: every robot halts within one
+Sends an :class:`fleet.wire.messages.EStop` as a query on the fleet's stop key
+(:func:`fleet.wire.messages.key_estop`). Central's physical executor engages (or releases) its
+:class:`central.physical.estop_latch.EStopLatch` for the named source: every robot halts within one
 control period and stays halted, and steps in flight are held until release. The latch holds
 while any source holds it, so ``--source`` names who raised it. Exit code 0 when central
 acknowledged, 1 when no central answered (the stop may not be in force!).
@@ -11,34 +11,17 @@ acknowledged, 1 when no central answered (the stop may not be in force!).
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
-from typing import Any
 
-from fleet import messages as m
-
-
-def send_estop(session: Any, fleet: str, on: bool, source: str = "operator",
-               timeout_s: float = 3.0) -> bool:
-    """Raise (``on``) or release the emergency stop; True when central acknowledged."""
-    payload = m.encode(m.EStop(m.CENTRAL_ID, time.time_ns() & m.MAX_SEQ, on, source))
-    for reply in session.get(m.key_estop(fleet), payload=payload, timeout=timeout_s):
-        if reply.ok is None:
-            continue
-        try:
-            m.decode(bytes(reply.ok.payload.to_bytes()), m.Ack)
-        except m.Rejected:
-            continue
-        return True
-    return False
+from fleet.wire import messages as m
+from fleet.wire.queries import send_estop
 
 
 def cli_main(argv: list[str]) -> int:
     import zenoh
 
-    from fleet.cli import UsageError
-    from fleet.cliutil import Parser
-    from fleet.transport import build_config, check_endpoint, client_settings
+    from fleet.options import Parser, UsageError
+    from fleet.wire.session import build_config, check_endpoint, client_settings
 
     p = Parser(prog="dynafleet stop", description="Raise or release the emergency stop.")
     p.add_argument("--release", action="store_true", help="release instead of raising")

@@ -40,16 +40,18 @@ from pathlib import Path
 import numpy as np
 
 from central.physical.control import ControllerConfig, HeadingPositionController, wrap_rad
-from central.physical.estop import EStopLatch
-from central.physical.executor import DriveResult, StepResult, drive_agents
+from central.physical.estop_latch import EStopLatch
+from fleet.core.agents import DynaAgent, DynaQAgent, make_agent
+from fleet.core.driver import DriveLimits, DriveResult, StepResult, drive
+from fleet.core.geometry import ACTION_YAW_RAD, GridFrame
+from fleet.core.grid import DELTAS, Cell, Outcome, step_cell
+from fleet.core.learner import PRESETS, LearnerConfig, agent_rng
+from fleet.core.maze import Maze
+from fleet.core.robot import WHEEL_RADIUS_M, WHEEL_SPACING_M
 from fleet.experiment import seed2_report
-from fleet.grid import DELTAS, Cell, Outcome, step_cell
-from fleet.learner import PRESETS, DynaAgent, DynaQAgent, LearnerConfig, agent_rng, make_agent
-from fleet.maze import Maze
-from simworld.geometry import ACTION_YAW_RAD, GridFrame
 from simworld.odometry import OdometryConfig, WheelOdometry
 from simworld.sonar import Sonar, SonarConfig
-from simworld.world import WHEEL_RADIUS_M, WHEEL_SPACING_M, World
+from simworld.world import World
 
 REHOME_MODES = ("sonar", "every")
 
@@ -209,6 +211,11 @@ class Seed2Executor:
                 or (self._motion is not None and self._motion.agent_seq >= 0)):
             raise ValueError(f"agent 0 already has a step in progress (seq {seq})")
         self._pending.append((int(action), int(seq)))
+
+    def lift(self, agent: int) -> None:
+        """The trials are done: the one robot stays where it is (nobody else to block)."""
+        if agent != 0:
+            raise ValueError(f"seed2 mode has one agent (0), got {agent}")
 
     def estop(self, on: bool, source: str = "operator") -> None:
         t = self.world.sim_time_s
@@ -487,19 +494,20 @@ def run_seed2(maze: Maze, config: Seed2RunConfig | None = None) -> Seed2Run:
                yaw0_rad=yaw0) as world:
         ex = Seed2Executor(world, start, maze.goal, cfg.executor, seed=cfg.seed)
         agent = make_agent(0, maze.shape, start, cfg.learner, agent_rng(cfg.seed, 0, 0))
-        drive = drive_agents(ex, [agent], cfg.legs, cfg.max_sim_s, step_s=0.5,
-                             max_decisions_per_leg=cfg.max_decisions_per_leg)
+        run = drive([agent], ex, cfg.legs,
+                    limits=DriveLimits(max_decisions_per_leg=cfg.max_decisions_per_leg,
+                                       max_sim_s=cfg.max_sim_s, step_s=0.5))
         st = ex.stats()
-        report = seed2_report(maze, drive.legs[0], agent.world_model())
+        report = seed2_report(maze, run.legs[0], agent.world_model())
         report += (f"robot: {st.calls} calls {st.motions} motions ({st.home_motions} driving "
                    f"home) {st.sonar_obstacles} sonar obstacles {st.rehomes} re-homings, "
-                   f"{drive.sim_time_s:.0f} s simulated\n")
+                   f"{run.sim_time_s:.0f} s simulated\n")
         if st.drift_estimates_m:
             report += ("drift at the start cell, estimated / true (cm): "
                        + " ".join(f"{e * 100:.1f}/{t * 100:.1f}" for e, t in
                                   zip(st.drift_estimates_m, st.true_drift_m, strict=True))
                        + "\n")
-    return Seed2Run(agent, drive, st, report)
+    return Seed2Run(agent, run, st, report)
 
 
 def drift_config(drift: float) -> OdometryConfig:
@@ -520,7 +528,8 @@ def run_to_dir(maze_path: Path, out: Path, config: Seed2RunConfig, quiet: bool =
     per-trial report (``report.txt``, also printed); 0 when every leg finished.
     """
     from fleet import results
-    from fleet.maze import load_maze, shortest_path_length
+    from fleet.core.maze import load_maze, shortest_path_length
+    from fleet.wire.tables import write_agent_tables
 
     maze = load_maze(maze_path)
     run = run_seed2(maze, config)
@@ -543,7 +552,7 @@ def run_to_dir(maze_path: Path, out: Path, config: Seed2RunConfig, quiet: bool =
                               "drift_estimates_m": list(st.drift_estimates_m),
                               "true_drift_m": list(st.true_drift_m)}})
     results.write_summary(out / "summary.json", summary)
-    results.write_agent_tables(out / "tables" / f"{results.slug(label)}_agent0.npz", run.agent)
+    write_agent_tables(out / "tables" / f"{results.slug(label)}_agent0.npz", run.agent)
     (out / "report.txt").write_text(run.report, encoding="utf-8")
     if not quiet:
         print(run.report, end="", flush=True)

@@ -242,6 +242,24 @@ __all__ = [
 ]
 
 
+#: How long a process may take to close its session at exit before it leaves anyway.
+CLOSE_TIMEOUT_S = 5.0
+
+
+def exit_watchdog(code: int, timeout_s: float = CLOSE_TIMEOUT_S) -> threading.Timer:
+    """Leave the process with ``code`` if closing the session takes longer than ``timeout_s``.
+
+    Called once results, checkpoint and journal are on disk: a close stuck on a broken link
+    must not keep the process alive (its supervisor waits for the exit code).
+    """
+    import os
+
+    t = threading.Timer(timeout_s, lambda: os._exit(code))
+    t.daemon = True
+    t.start()
+    return t
+
+
 def undeclare_all(*declarations: Any) -> None:
     """Undeclare zenoh subscribers, queryables and tokens at shutdown, whatever state they are
     in (a session already closed, a router gone): closing must never raise."""

@@ -1,0 +1,387 @@
+"""One robot agent as its own process over Zenoh: the node around the learner (DESIGN §3-6, §10).
+
+:class:`AgentNode` runs the learner of :mod:`fleet.core.agents` through the one driver
+(:class:`fleet.core.driver.Driver`), exactly as the in-process simulator does, one real step at a
+time: decide -> central answers the step -> observe -> publish -> merge what arrived -> plan.
+
+* The agent never reads the maze: it asks central (``hello``) for the grid size and its start.
+* Real steps go through :class:`fleet.agent.step_client.ZenohStepClient` (exactly once,
+  retried). While central is gone the agent pauses its real steps and keeps learning alone
+  (hypothetical steps on its own model), then resumes.
+* The node is the driver's :class:`~fleet.core.driver.Network`: it publishes its discoveries and
+  policy values (through seeded lossy links) and merges those of the others, each validated
+  (:mod:`fleet.wire.messages`); a bad one is counted by reason and dropped, never reaching a
+  table. With the network down it simply learns alone (seed1 §2.3).
+* It checkpoints tables, model, counters, seq and the rng state atomically every K real steps,
+  at the end of every leg and at the end (:mod:`fleet.wire.checkpoint`); ``resume`` continues
+  from the checkpoint.
+* Telemetry: its progress (a few times a second) and its tables for the live view.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import asdict
+from typing import TYPE_CHECKING, Any
+
+from fleet.agent.step_client import ZenohStepClient
+from fleet.core.agents import Agent, make_agent
+from fleet.core.driver import DriveLimits, Driver, StepResult
+from fleet.core.grid import on_grid, step_cell
+from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
+from fleet.wire import messages as m
+from fleet.wire.checkpoint import read_checkpoint, write_checkpoint
+from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
+
+if TYPE_CHECKING:
+    from fleet.agent.main import AgentConfig
+
+CHANNEL_STEP, CHANNEL_DISCOVERY, CHANNEL_VALUE = 0, 1, 2
+EXIT_OK, EXIT_STOPPED, EXIT_UNFINISHED = 0, 3, 4
+
+
+class AgentNode:
+    """The zenoh side of one agent: join, exactly-once steps, cooperation, checkpoints."""
+
+    def __init__(self, config: AgentConfig, session: Any,
+                 stop: threading.Event | None = None) -> None:
+        import zenoh
+
+        self.config = config
+        self.session = session
+        self.id = config.agent_id
+        self.fleet = config.fleet
+        self.stop = stop or threading.Event()
+        self.rejections = m.Rejections()
+        self.seen = m.SeenWindow()
+        self.inbox: deque[tuple[int, str, bytes]] = deque()
+        self._inbox_max = 100_000
+        self.counters: dict[str, int] = {
+            "step_requests": 0, "step_retries": 0, "step_requests_lost": 0,
+            "step_replies_lost": 0, "step_timeouts": 0, "step_refusals": 0, "paused": 0,
+            "idle_planning_updates": 0, "coop_sent": 0, "coop_lost": 0, "coop_received": 0,
+            "coop_applied": 0, "resumed_from_seq": -1,
+        }
+        self.learner: Agent | None = None
+        self.driver: Driver | None = None
+        self._seq = 0
+        self.pub_seq = time.time_ns() // 1000  # never repeats across restarts of this agent
+        self.central_alive = False
+        self._zenoh = zenoh
+        step_rng = loss_rng(config.seed, config.run, config.agent_id, CHANNEL_STEP)
+        self.step_link = LossyLink(lambda b: None, LossSpec(loss=config.step_loss), step_rng)
+        self.disc_link = LossyLink(
+            lambda b: self._put(m.key_discovery(self.fleet, self.id), b), config.coop_loss,
+            loss_rng(config.seed, config.run, config.agent_id, CHANNEL_DISCOVERY))
+        self.value_link = LossyLink(
+            lambda b: self._put(m.key_value(self.fleet, self.id), b), config.coop_loss,
+            loss_rng(config.seed, config.run, config.agent_id, CHANNEL_VALUE))
+        self.client = ZenohStepClient(
+            session, self.fleet, self.id, timeout_s=config.step_timeout_s,
+            backoff_min_s=config.backoff_min_s, backoff_max_s=config.backoff_max_s,
+            link=self.step_link,
+            backoff_rng=random.Random(config.seed * 1_000_003 + config.agent_id),
+            stop=self.stop, position=lambda: self._learner().position,
+            counters=self.counters, rejections=self.rejections,
+            central_alive=lambda: self.central_alive, on_pause=self._learn_alone)
+        self._decls = [
+            session.declare_subscriber(m.key_discovery(self.fleet),
+                                       lambda s: self._on_coop(CHANNEL_DISCOVERY, s)),
+            session.declare_subscriber(m.key_value(self.fleet),
+                                       lambda s: self._on_coop(CHANNEL_VALUE, s)),
+            session.liveliness().declare_subscriber(m.key_alive_central(self.fleet),
+                                                    self._on_central, history=True),
+        ]
+        self._token = session.liveliness().declare_token(m.key_alive_agent(self.fleet, self.id))
+        self._last_progress = 0.0
+        self._last_view = -1e9
+        self.view_seq = time.time_ns() // 1000  # increasing, also across restarts
+        self.view_off = False
+        """Set once the grid turned out too large for the live view's tables."""
+        self._since_ckpt = 0
+
+    def use_learner(self, learner: Agent, agents: int) -> None:
+        """Run ``learner`` in a fleet of ``agents`` on a grid of the learner's shape (:meth:`join`
+        does this after central's answer; a tool that builds its learner itself calls it)."""
+        self.learner = learner
+        self.client.shape = (learner.rows, learner.cols)
+        self.client.n_agents = agents
+
+    def _learner(self) -> Agent:
+        assert self.learner is not None, "join first"
+        return self.learner
+
+    @property
+    def seq(self) -> int:
+        """The number of the agent's last real step (the next one is ``seq + 1``)."""
+        return self.driver.seq[0] if self.driver is not None else self._seq
+
+    @property
+    def shape(self) -> tuple[int, int] | None:
+        return self.client.shape
+
+    @property
+    def n_agents(self) -> int:
+        return self.client.n_agents
+
+    # -- network callbacks (no zenoh calls, no tables: just queue) ------------------------------
+    def _put(self, key: str, data: bytes) -> None:
+        # REMOTE only: an agent never hears its own messages, so one with its id is a forgery.
+        self.session.put(key, data, allowed_destination=self._zenoh.Locality.REMOTE)
+
+    def _on_coop(self, channel: int, sample: Any) -> None:
+        if len(self.inbox) >= self._inbox_max:
+            self.rejections.count("overflow")
+            return
+        try:
+            self.inbox.append((channel, str(sample.key_expr), bytes(sample.payload.to_bytes())))
+        except Exception:
+            self.rejections.count("malformed")
+
+    def _on_central(self, sample: Any) -> None:
+        self.central_alive = sample.kind == self._zenoh.SampleKind.PUT
+
+    # -- joining --------------------------------------------------------------------------------
+    def join(self) -> bool:
+        """Ask central for grid and start; build or restore the learner. False when stopped."""
+        ckpt: dict[str, Any] | None = None
+        if self.config.resume:
+            assert self.config.checkpoint is not None
+            ckpt = read_checkpoint(self.config.checkpoint)
+            if int(ckpt["agent_id"]) != self.id:
+                raise ValueError(f"checkpoint is of agent {ckpt['agent_id']}, not {self.id}")
+        ck_seq = int(ckpt["seq"]) if ckpt else 0
+        ck_cell = self._ckpt_cell(ckpt) if ckpt else (-1, -1)
+        assign = self.client.hello(ck_seq, ckpt is not None, ck_cell)
+        if assign is None:
+            return False
+        cfg = self.config
+        learner = make_agent(self.id, (assign.rows, assign.cols), assign.start, cfg.learner,
+                             agent_rng(cfg.seed, cfg.run, self.id))
+        if ckpt is not None:
+            learner.load_state_dict(ckpt["learner"])
+            self.counters.update({k: int(v) for k, v in ckpt["counters"].items()
+                                  if k in self.counters})
+            self.rejections.load(ckpt["rejections"])
+            self.counters["resumed_from_seq"] = ck_seq
+        self.use_learner(learner, assign.agents)
+        self._seq = ck_seq
+        if assign.last_seq >= ck_seq:  # central is ahead: steps after our last checkpoint
+            self._seq = assign.last_seq
+            if assign.cell != learner.position:
+                learner.relocate(assign.cell)
+        return True
+
+    @staticmethod
+    def _ckpt_cell(ckpt: dict[str, Any]) -> tuple[int, int]:
+        cols = int(ckpt["learner"]["shape"][1])
+        pos = int(ckpt["learner"]["pos"])
+        return (pos // cols, pos % cols)
+
+    def _learn_alone(self) -> None:
+        """While central is unreachable: hypothetical steps on the agent's own model."""
+        n = self._learner().plan()
+        self.counters["idle_planning_updates"] += n
+        self.publish_progress()
+        self.publish_view()
+
+    # -- cooperation: the driver's network ------------------------------------------------------
+    def send(self, sender: int, messages: Sequence[Message], stats: LegStats) -> None:
+        for msg in messages:
+            self.pub_seq += 1
+            if isinstance(msg, Discovery):
+                ok = self.disc_link.send(m.encode(m.DiscoveryMsg(
+                    self.id, self.pub_seq, msg.cell, int(msg.kind))))
+            else:
+                ok = self.value_link.send(m.encode(m.ValueMsg(
+                    self.id, self.pub_seq, msg.cell, int(msg.action), float(msg.value))))
+            stats.messages_sent += 1
+            self.counters["coop_sent"] += 1
+            if not ok:
+                stats.messages_lost += 1
+                self.counters["coop_lost"] += 1
+
+    def deliver(self, on_floor: Sequence[bool]) -> None:
+        if self.inbox:
+            self.drain_inbox()
+
+    def drain_inbox(self) -> int:
+        """Validate and apply everything received; returns how many changed the learner."""
+        applied = 0
+        while self.inbox:
+            channel, key, data = self.inbox.popleft()
+            self.counters["coop_received"] += 1
+            try:
+                applied += self._apply(channel, key, data)
+            except m.Rejected as exc:
+                self.rejections.count(exc.reason)
+        self.counters["coop_applied"] += applied
+        return applied
+
+    def _apply(self, channel: int, key: str, data: bytes) -> int:
+        learner, shape = self._learner(), self.shape
+        assert shape is not None
+        expect = m.DiscoveryMsg if channel == CHANNEL_DISCOVERY else m.ValueMsg
+        k = m.agent_of_key(key)
+        if k is None or k >= self.n_agents:
+            raise m.Rejected("unknown_sender", key)
+        msg = m.decode(data, expect, shape=shape, agents=self.n_agents)
+        if msg.sender != k:
+            raise m.Rejected("sender_mismatch", f"key says {k}, message says {msg.sender}")
+        if msg.sender == self.id:
+            raise m.Rejected("own_sender", "a message with this agent's own id")
+        if not self.seen.check_and_add(msg.sender, msg.seq):
+            raise m.Rejected("duplicate", f"({msg.sender}, {msg.seq})")
+        if isinstance(msg, m.DiscoveryMsg):
+            return int(learner.receive_discovery(msg.cell, DiscoveryKind(msg.kind)))
+        assert isinstance(msg, m.ValueMsg)
+        if not on_grid(step_cell(msg.cell, msg.action), *shape):
+            raise m.Rejected("off_grid", f"action {msg.action} leaves the grid from {msg.cell}")
+        return int(learner.receive_value(msg.cell, msg.action, msg.value))
+
+    # -- bookkeeping ----------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {"agent_id": self.id, "seq": self.seq, "learner": self._learner().state_dict(),
+                "counters": dict(self.counters), "rejections": self.rejections.snapshot(),
+                "trials": self.config.trials, "time": time.time()}
+
+    def checkpoint(self) -> None:
+        if self.config.checkpoint is not None and self.learner is not None:
+            write_checkpoint(self.config.checkpoint, self.state())
+            self._since_ckpt = 0
+
+    def all_counters(self) -> dict[str, int]:
+        out = {k: v for k, v in self.counters.items() if v >= 0}
+        out.update({f"rejected_{k}": v for k, v in self.rejections.snapshot().items()})
+        out["rejected"] = self.rejections.total
+        a = self.learner
+        if a is not None:  # conflicts so far, for the monitor and the live view
+            legs = [*a.completed, a.leg]
+            out["deadlocks"] = sum(s.deadlocks for s in legs)
+            out["robot_blocks"] = sum(s.robot_blocks for s in legs)
+        return out
+
+    def publish_progress(self, force: bool = False, finished: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last_progress < self.config.progress_period_s:
+            return
+        self._last_progress = now
+        a = self._learner()
+        total = sum(s.steps for s in a.completed) + a.leg.steps
+        msg = m.Progress(self.id, self.pub_seq, a.legs_done, self.config.trials, a.leg.steps,
+                         total, self.seq, a.position, not self.central_alive, finished,
+                         self.all_counters())
+        try:
+            self.session.put(m.key_progress(self.fleet, self.id), m.encode(msg))
+        except Exception:
+            pass  # progress is telemetry: never worth stopping for
+
+    def publish_view(self, force: bool = False) -> None:
+        """Publish the agent's world model, policy and evaluation for the live view.
+
+        Every ``view_period_s`` (and whenever ``force``d: leg ends, the finish). Telemetry: put
+        with congestion control DROP at low priority, and a failed put never stops the agent.
+        A grid beyond :data:`fleet.wire.messages.MAX_VIEW_CELLS` publishes no tables at all.
+        """
+        a = self.learner
+        if a is None or self.view_off:
+            return
+        now = time.monotonic()
+        period = self.config.view_period_s
+        if not force and (period <= 0 or now - self._last_view < period):
+            return
+        self._last_view = now
+        direction = min(int(a.direction), 1)
+        goal = a.goal_cell
+        self.view_seq += 1
+        try:
+            data = m.encode_view(m.AgentView(
+                self.id, self.view_seq, a.legs_done, direction, a.position,
+                goal if goal is not None else (-1, -1), a.world_model(), a.policy(),
+                a.evaluation()[direction]))
+        except ValueError:
+            self.view_off = True  # too large a grid for the view: it shows no tables
+            return
+        z = self._zenoh
+        try:
+            self.session.put(m.key_view(self.fleet, self.id), data,
+                             congestion_control=z.CongestionControl.DROP,
+                             priority=z.Priority.DATA_LOW)
+        except Exception:
+            pass  # telemetry: never worth stopping for
+
+    # -- the loop -------------------------------------------------------------------------------
+    def _after_result(self, k: int, r: StepResult, stats: LegStats) -> None:
+        if r.refused:
+            return
+        self._since_ckpt += 1
+        if stats is not self._learner().leg:  # the step ended a leg
+            self.checkpoint()
+            self.publish_progress(force=True)
+            self.publish_view(force=True)
+
+    def run(self) -> int:
+        """Real steps until the trials are done (DESIGN §3-6). Returns the exit code."""
+        a = self._learner()
+        cfg = self.config
+        driver = Driver([a], self.client, cfg.trials, network=self,
+                        limits=DriveLimits(max_decisions_per_leg=cfg.max_decisions_per_leg),
+                        seq=[self._seq], on_result=self._after_result)
+        self.driver = driver
+        while driver.running and not self.stop.is_set():
+            driver.round()
+            if not driver.running:
+                break
+            if cfg.checkpoint_every and self._since_ckpt >= cfg.checkpoint_every:
+                self.checkpoint()
+            self.publish_progress()
+            self.publish_view()
+        unfinished = driver.unfinished[0]
+        done = a.legs_done >= cfg.trials or unfinished
+        self.checkpoint()
+        if done:
+            self.client.leave(self.seq)
+        self.publish_progress(force=True, finished=done)
+        self.publish_view(force=True)
+        self.write_result(unfinished)
+        if unfinished:
+            return EXIT_UNFINISHED
+        return EXIT_OK if done else EXIT_STOPPED
+
+    def write_result(self, unfinished: bool) -> None:
+        if self.config.result is None or self.learner is None:
+            return
+        a = self.learner
+        legs = [s.counts() for s in a.completed[:self.config.trials]]
+        if unfinished:
+            legs.append(a.leg.counts())
+        out = {"agent": self.id, "legs": legs, "legs_done": a.legs_done,
+               "finished": a.legs_done >= self.config.trials, "unfinished": unfinished,
+               "seq": self.seq, "counters": self.all_counters(),
+               "rejections": self.rejections.snapshot(),
+               "links": {"step": self.step_link.counters(),
+                         "discovery": self.disc_link.counters(),
+                         "value": self.value_link.counters()},
+               "learner": asdict(self.config.learner)}
+        tmp = self.config.result.with_name(self.config.result.name + ".tmp")
+        tmp.write_text(json.dumps(out, indent=1), encoding="utf-8")
+        os.replace(tmp, self.config.result)
+        self.write_tables()
+
+    def write_tables(self) -> None:
+        if self.config.tables is None or self.learner is None:
+            return
+        from fleet.wire.tables import write_agent_tables
+
+        write_agent_tables(self.config.tables, self.learner)
+
+    def close(self) -> None:
+        for link in (self.disc_link, self.value_link):
+            link.close()
+        undeclare_all(*self._decls, self._token)

@@ -1,0 +1,124 @@
+"""The grid executor: real steps answered at once from a maze file (DESIGN §2, §6).
+
+No physics and no camera: a step into a black cell or off the grid is answered ``OBSTACLE``
+(the onboard sensor sees it before moving); the other steps submitted since the last
+:meth:`GridExecutor.advance` are settled together as one round by
+:func:`fleet.core.arbitration.arbitrate` against the robots on the floor (``MOVED`` into the
+target, or ``BLOCKED`` with the reason). Used by the in-process fleet simulator and by central's
+``--executor grid``. Pure code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from fleet.core.arbitration import Request, arbitrate
+from fleet.core.driver import StepResult
+from fleet.core.grid import Cell, Outcome, step_cell
+from fleet.core.maze import Maze
+
+
+class GridExecutor:
+    """Robots on the cells of ``maze``; robot ``k`` starts on ``maze.starts[k]``.
+
+    ``rank`` is the priority order of the arbitration (``None``: the paper's rule, every robot in
+    a conflict yields). ``placed`` says whether the robots stand on their starts from the
+    beginning (the in-process simulator) or only once :meth:`place`\\ d (central, where a robot
+    counts from the moment its agent joins). With ``return_home`` a robot that enters the goal
+    is put back on its start, as seed2 did between trials (learning without the way back).
+    """
+
+    def __init__(self, maze: Maze, n_robots: int, rank: Mapping[int, int] | None = None,
+                 placed: bool = True, return_home: bool = False) -> None:
+        if not 1 <= n_robots <= len(maze.starts):
+            raise ValueError(f"maze {maze.name} has {len(maze.starts)} starts, not {n_robots}")
+        self.maze = maze
+        self.n = n_robots
+        self.rank = dict(rank) if rank is not None else None
+        self.return_home = return_home
+        self.starts: dict[int, Cell] = {k: maze.starts[k] for k in range(n_robots)}
+        #: Where every robot on the floor stands.
+        self.cells: dict[int, Cell] = dict(self.starts) if placed else {}
+        self._pending: list[tuple[int, int, int]] = []
+
+    # -- what central sees -------------------------------------------------------------------
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        return self.maze.shape
+
+    @property
+    def goal(self) -> Cell:
+        return self.maze.goal
+
+    @property
+    def sim_time_s(self) -> float:
+        return 0.0  # answers take no time
+
+    def is_free(self, cell: Cell) -> bool:
+        """On the grid and not a black cell."""
+        return not self.maze.is_obstacle(cell)
+
+    def positions(self) -> dict[int, Cell]:
+        return dict(self.cells)
+
+    # -- the floor ---------------------------------------------------------------------------
+    def place(self, agent: int, cell: Cell) -> None:
+        """Put ``agent``'s robot on ``cell`` (it joined, or came back after it was freed)."""
+        self._check(agent)
+        if not self.is_free(cell):
+            raise ValueError(f"cannot place robot {agent} on {cell}: not a free cell")
+        self.cells[agent] = cell
+
+    def lift(self, agent: int) -> None:
+        """Take ``agent``'s robot off the floor: it blocks nobody (finished, or gone)."""
+        self._check(agent)
+        self.cells.pop(agent, None)
+
+    def _check(self, agent: int) -> None:
+        if not 0 <= agent < self.n:
+            raise ValueError(f"agent must be in 0..{self.n - 1}, got {agent}")
+
+    # -- steps -------------------------------------------------------------------------------
+    def submit(self, agent: int, action: int, seq: int) -> None:
+        self._check(agent)
+        if not 0 <= action < 4:
+            raise ValueError(f"action must be in 0..3, got {action}")
+        if agent not in self.cells:
+            raise ValueError(f"robot {agent} is not on the floor")
+        if any(a == agent for a, _, _ in self._pending):
+            raise ValueError(f"agent {agent} already has a step in progress (seq {seq})")
+        self._pending.append((agent, int(action), int(seq)))
+
+    def advance(self, dt_s: float) -> list[StepResult]:
+        """Answer every submitted step, as one round, in the order submitted."""
+        if not dt_s >= 0.0:
+            raise ValueError(f"dt_s must be >= 0, got {dt_s}")
+        pending, self._pending = self._pending, []
+        if not pending:
+            return []
+        targets: dict[int, Cell] = {}
+        requests: list[Request] = []
+        for agent, action, _ in pending:
+            target = step_cell(self.cells[agent], action)
+            targets[agent] = target
+            if not self.maze.is_obstacle(target):
+                requests.append(Request(agent, self.cells[agent], target))
+        verdicts = arbitrate(requests, self.cells, rank=self.rank) if requests else {}
+        out: list[StepResult] = []
+        for agent, _, seq in pending:
+            here = self.cells[agent]
+            v = verdicts.get(agent)
+            if v is None:
+                out.append(StepResult(agent, seq, Outcome.OBSTACLE, here))
+            elif v.granted:
+                target = targets[agent]
+                out.append(StepResult(agent, seq, Outcome.MOVED, target,
+                                      target == self.maze.goal))
+            else:
+                out.append(StepResult(agent, seq, Outcome.BLOCKED, here, False, v.reason,
+                                      v.must_yield))
+        for r in out:
+            if r.outcome == Outcome.MOVED:
+                home = self.return_home and r.is_goal
+                self.cells[r.agent] = self.starts[r.agent] if home else r.cell
+        return out

@@ -1,0 +1,187 @@
+"""What a learning agent is made of and reports: its configuration, presets and records.
+
+:class:`LearnerConfig` holds the parameters of one agent's learner (the papers' values and
+dynafleet's remedies, DESIGN §3); :data:`PRESETS` names the two configurations users compare
+(``paper``: the algorithm exactly as the papers write it; ``default``: dynafleet's). A leg's
+counters are a :class:`LegStats`; what an agent tells the fleet after a real step is a
+:class:`Discovery` or a :class:`PolicyValue` (DESIGN §5); why central refused a move is a
+:class:`BlockReason` (DESIGN §6). The learning agents themselves are in
+:mod:`fleet.core.agents`. Pure code: no I/O, no clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+
+from fleet.core.grid import N_ACTIONS, Cell
+
+OUTWARD, RETURN = 0, 1
+
+
+class BlockReason(IntEnum):
+    """Why central answered ``blocked`` (SPEC §6)."""
+
+    SAME_TARGET = 0  # two or more robots asked for the same cell: a deadlock
+    SWAP = 1  # two robots face to face asked for each other's cell: a deadlock
+    ROBOT_AHEAD = 2  # another robot stands in the target cell (the onboard sensor sees it)
+
+
+class DiscoveryKind(IntEnum):
+    OBSTACLE = 0
+    GOAL = 1
+
+
+@dataclass(frozen=True)
+class Discovery:
+    """An obstacle or the goal found by a real step (published to the fleet)."""
+
+    cell: Cell
+    kind: DiscoveryKind
+
+
+@dataclass(frozen=True)
+class PolicyValue:
+    """The policy value of a real transition, in the outward frame (see SPEC §5)."""
+
+    cell: Cell
+    action: int
+    value: float
+
+
+Message = Discovery | PolicyValue
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Parameters of one agent's learner. Paper values from seed1 §4 unless said otherwise."""
+
+    learner: str = "dyna-ac"
+    """``dyna-ac`` (the papers) or ``dyna-q`` (Sutton & Barto's tabular baseline)."""
+    alpha: float = 4.0
+    """Policy learning rate (seed1: 4)."""
+    beta: float = 0.1
+    """Evaluation learning rate (seed1: 0.1)."""
+    gamma: float = 0.9
+    """Discount (seed1: 0.9)."""
+    planning: int = 100
+    """Hypothetical steps after every real step (seed1: 100, seed2: 50)."""
+    symmetric: bool = True
+    """Walk back to the start learning (seed1 §2.2); off: put back on the start after a leg."""
+    merge: str = "mirrored"
+    """``mirrored``: exchange policy values in the outward frame (SPEC §5); ``literal``: as is."""
+    share_free: bool = True
+    """Record both cells of a received transition as FREE in the receiver's world model."""
+    actor: str = "bounded"
+    """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in
+    ``[-w_max, w_max]`` so every executable action keeps a probability of at least
+    ``exp(-2 w_max) / 4`` (see :func:`min_action_probability`)."""
+    w_max: float = 3.0
+    """Bound on policy values with ``actor='bounded'``."""
+    escape: str = "retreat"
+    """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower
+    priority yields and retreats on a non-backtracking random walk for a random number of steps
+    drawn from a window that doubles with every repeated conflict (binary exponential backoff)."""
+    hold_conflicts: int = 2
+    """With ``retreat``: a robot with priority yields too after this many conflicts in a row."""
+    backoff_max_exp: int = 6
+    """The retreat window is at most ``2**backoff_max_exp`` steps."""
+    epsilon: float = 0.1
+    """Dyna-Q exploration rate."""
+    q_alpha: float = 0.5
+    """Dyna-Q step size."""
+
+    def __post_init__(self) -> None:
+        if self.learner not in ("dyna-ac", "dyna-q"):
+            raise ValueError(f"learner must be 'dyna-ac' or 'dyna-q', got {self.learner!r}")
+        if self.merge not in ("mirrored", "literal"):
+            raise ValueError(f"merge must be 'mirrored' or 'literal', got {self.merge!r}")
+        if self.actor not in ("paper", "bounded"):
+            raise ValueError(f"actor must be 'paper' or 'bounded', got {self.actor!r}")
+        if self.escape not in ("paper", "retreat"):
+            raise ValueError(f"escape must be 'paper' or 'retreat', got {self.escape!r}")
+        for name in ("alpha", "beta", "q_alpha", "w_max"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
+        if not 0 <= self.planning <= 1_000_000:
+            raise ValueError(f"planning must be in 0..1000000, got {self.planning}")
+        if not 0 <= self.hold_conflicts <= 1000:
+            raise ValueError(f"hold_conflicts must be in 0..1000, got {self.hold_conflicts}")
+        if not 0 <= self.backoff_max_exp <= 16:
+            raise ValueError(f"backoff_max_exp must be in 0..16, got {self.backoff_max_exp}")
+
+    def with_(self, **changes: Any) -> LearnerConfig:
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+#: ``paper``: the algorithm exactly as the papers write it. ``default``: dynafleet's measured
+#: improvements (README, "What the paper algorithm gets wrong").
+PRESETS: dict[str, LearnerConfig] = {
+    "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False),
+    "default": LearnerConfig(),
+}
+
+
+def min_action_probability(w_max: float) -> float:
+    """Lower bound of any executable action's Boltzmann probability with ``|w| <= w_max``."""
+    return float(np.exp(-2.0 * w_max) / N_ACTIONS)
+
+
+@dataclass
+class LegStats:
+    """Counters of one leg (one trial of seed2; half a trial of seed1)."""
+
+    leg: int
+    direction: int
+    steps: int = 0
+    decisions: int = 0
+    obstacle_hits: int = 0
+    escapes: int = 0
+    deadlocks: int = 0
+    robot_blocks: int = 0
+    waits: int = 0
+    planning_updates: int = 0
+    values_merged: int = 0
+    messages_sent: int = 0
+    messages_lost: int = 0
+    finished: bool = False
+    visits: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    def counts(self) -> dict[str, Any]:
+        """The counters as plain values, without ``visits`` (an agent's result file)."""
+        return {f.name: bool(v) if f.name == "finished" else int(v)
+                for f in fields(self) if f.name != "visits" for v in (getattr(self, f.name),)}
+
+    @classmethod
+    def from_counts(cls, d: dict[str, Any]) -> LegStats:
+        """The inverse of :meth:`counts` (unknown keys are ignored)."""
+        names = {f.name for f in fields(cls)} - {"visits"}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    def state(self) -> dict[str, Any]:
+        """Everything, ``visits`` included (a checkpoint)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["visits"] = self.visits.copy()
+        return d
+
+    @classmethod
+    def from_state(cls, d: dict[str, Any]) -> LegStats:
+        d = dict(d)
+        d["visits"] = np.asarray(d["visits"], dtype=np.int64).copy()
+        return cls(**d)
+
+
+def agent_rng(seed: int, run: int, agent: int) -> np.random.Generator:
+    """The agent's generator: the same ``(seed, run, agent)`` gives the same stream anywhere."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(run, agent)))

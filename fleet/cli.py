@@ -14,19 +14,21 @@ from collections.abc import Callable
 from fleet.core.maze import MazeError
 from fleet.options import UsageError
 
-#: subcommand -> (module, one-line help)
 __all__ = ["SUBCOMMANDS", "UsageError", "main"]
 
+#: subcommand -> ("module:function", one-line help); the function takes the remaining argv.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("fleet.demo", "the main job on its embedded defaults"),
-    "experiment": ("fleet.experiment", "fast in-process sweeps reproducing the papers"),
-    "maze": ("fleet.maze_cli", "generate or show maze files"),
-    "run": ("fleet.runner", "the distributed fleet: router, central and N agent processes"),
-    "central": ("central.service", "the central process (step service, arbitration, monitor)"),
-    "agent": ("fleet.agent.main", "one robot agent process"),
-    "world": ("simworld.process", "the pybullet world process"),
-    "stop": ("fleet.stop", "raise or release the fleet's emergency stop"),
-    "plot": ("fleet.plots", "figures from recorded results"),
+    "demo": ("fleet.demo:cli_main", "the main job on its embedded defaults"),
+    "experiment": ("fleet.experiment:cli_main", "fast in-process sweeps reproducing the papers"),
+    "maze": ("fleet.maze_cli:cli_main", "generate or show maze files"),
+    "run": ("fleet.runner:cli_main", "the distributed fleet: router, central and N agents"),
+    "central": ("fleet.commands:central_cli", "the central process (step service, "
+                "arbitration, monitor)"),
+    "agent": ("fleet.commands:agent_cli", "one robot agent process"),
+    "world": ("fleet.commands:world_cli", "the pybullet world process"),
+    "router": ("fleet.commands:router_cli", "a zenoh router, for fleets across machines"),
+    "stop": ("fleet.commands:stop_cli", "raise or release the fleet's emergency stop"),
+    "plot": ("fleet.plots:cli_main", "figures from recorded results"),
 }
 
 
@@ -49,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"dynafleet: unknown command {name!r}; one of: {', '.join(SUBCOMMANDS)}",
               file=sys.stderr)
         return 2
-    module_name = SUBCOMMANDS[name][0]
+    module_name, _, function = SUBCOMMANDS[name][0].partition(":")
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
@@ -57,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"dynafleet: command {name!r} is not available in this build", file=sys.stderr)
             return 2
         raise
-    entry: Callable[[list[str]], int] = module.cli_main
+    entry: Callable[[list[str]], int] = getattr(module, function)
     try:
         return int(entry(rest) or 0)
     except (MazeError, UsageError) as exc:

@@ -28,74 +28,100 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
-from fleet.agent.main import learner_config
-from fleet.core.learner import PRESETS, LegStats
+from central.main import CentralConfig
+from fleet.agent.main import AgentConfig
+from fleet.core.driver import DriveLimits
+from fleet.core.learner import PRESETS, LearnerConfig, LegStats, Preset
 from fleet.core.maze import MazeError, load_maze, shortest_path_length
+from fleet.options import write_config
 from fleet.results import slug
 from fleet.wire import messages as m
 from fleet.wire.session import (
-    DEFAULT_LEASE_MS,
     PARENT_ENV,
+    LossSpec,
+    NetConfig,
     check_endpoint,
     client_config,
     free_port,
     router_config,
-    stop_on_signals,
     tcp_endpoint,
     undeclare_all,
 )
+from simworld.process import WorldConfig
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """One distributed run."""
+    """One distributed run on this machine."""
 
     maze: Path
+    """Maze file (only central and the world read it)."""
     agents: int
+    """Number of agent processes."""
     trials: int
+    """Legs per agent (with symmetric learning: out and back count one each)."""
     out: Path
-    executor: str = "grid"
-    loss: float = 0.0
+    """Output directory: results, logs, checkpoints, the journal, the children's configs."""
+    executor: Literal["grid", "physical"] = "grid"
+    """grid: steps answered from the maze; physical: the pybullet world through the camera."""
+    loss: float = LossSpec.loss
     """Drop probability of the cooperation channels (discovery and value)."""
-    delay_s: float = 0.0
-    duplicate: float = 0.0
-    step_loss: float = 0.0
+    delay_s: float = LossSpec.delay_s
+    """Extra latency of every cooperation message, seconds."""
+    duplicate: float = LossSpec.duplicate
+    """Probability that a cooperation message is delivered twice."""
+    step_loss: float = AgentConfig.step_loss
     """Drop probability of step requests and of their replies (exactly-once is kept)."""
-    seed: int = 0
-    run: int = 0
-    preset: str = "default"
+    seed: int = AgentConfig.seed
+    """Seed of the agents' generators (and of the world)."""
+    run: int = AgentConfig.run
+    """Run number, for independent runs with one seed."""
+    preset: Preset = "default"
+    """Learner preset: paper (the papers' algorithm) or default (dynafleet's)."""
     planning: int | None = None
-    merge: str | None = None
+    """Hypothetical steps per real step (default: the preset's)."""
+    merge: Literal["mirrored", "literal"] | None = None
+    """How received policy values are merged (default: the preset's)."""
     share_free: bool | None = None
+    """Record a received transition's cells as FREE (default: the preset's)."""
     zenoh_config: Path | None = None
+    """A zenoh JSON5 file every process merges (credentials, TLS, access control)."""
     router: str | None = None
-    """Endpoint the embedded router listens on (default: a free port on 127.0.0.1)."""
+    """Endpoint the embedded router listens on (default tcp/127.0.0.1:<free port>)."""
     external_router: bool = False
-    """Connect to an existing router at ``router`` instead of embedding one."""
+    """Connect to a running router at --router instead of embedding one."""
     fleet: str = "run"
-    checkpoint_every: int = 200
-    grace_s: float = 1.0
-    max_decisions_per_leg: int = 100_000
+    """Fleet name (the key prefix dynafleet/<fleet>/)."""
+    checkpoint_every: int = AgentConfig.checkpoint_every
+    """Real steps between an agent's checkpoints (0: only at leg ends and at exit)."""
+    grace_s: float = CentralConfig.grace_s
+    """A dead agent's cell is freed this long after its liveliness token went away."""
+    max_decisions_per_leg: int = DriveLimits.max_decisions_per_leg
+    """A leg that takes this many decisions is stopped and reported unfinished."""
     timeout_s: float | None = None
+    """Stop the fleet after this many seconds (default: never)."""
     progress: bool = True
+    """Show progress on the terminal."""
     json_progress: bool = False
-    """Progress as JSON lines on stdout (``--json``)."""
+    """Progress as JSON lines on stdout."""
     view: str | None = None
-    """``HOST:PORT`` of the live web view (loopback unless ``view_remote``)."""
+    """Serve a live web view of the fleet on HOST:PORT, e.g. 127.0.0.1:8080."""
     view_remote: bool = False
-    lease_ms: int = DEFAULT_LEASE_MS
-    image: str = "240x180"
-    """Physical executor: the world's camera image ``WxH``."""
-    camera_hz: float = 10.0
+    """Allow --view on a non-loopback address."""
+    lease_ms: int = NetConfig.lease_ms
+    """Transport lease, ms: a hung process is declared gone after about this long."""
+    image: str = WorldConfig.image
+    """Physical executor: the world's camera image WxH."""
+    camera_hz: float = WorldConfig.camera_hz
     """Physical executor: camera rate (simulated time)."""
-    link: str = "ideal"
-    """Physical executor: ``ideal`` or ``radio`` (seed1 §3.4)."""
-    cruise: float = 16.0
-    """Physical executor: the controller's cruise wheel speed, rad/s."""
+    link: Literal["ideal", "radio"] = CentralConfig.link
+    """Physical executor: ideal, or radio (seed1's 1200 bit/s link)."""
+    cruise: float = CentralConfig.cruise_wheel_rad_s
+    """Physical executor: cruise wheel speed, rad/s."""
     step_timeout_s: float | None = None
     """Agents' step query timeout (default: the agent's; 5 s with the physical executor)."""
 
@@ -113,9 +139,9 @@ class RunConfig:
         for name in ("loss", "duplicate"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {v}")
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
         if not 0.0 <= self.step_loss < 1.0:
-            raise ValueError(f"step loss must be in [0, 1), got {self.step_loss}")
+            raise ValueError(f"step loss must be a probability in [0, 1), got {self.step_loss}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.external_router and self.router is None:
@@ -123,8 +149,16 @@ class RunConfig:
         if self.router is not None:
             check_endpoint(self.router)
 
+    def learner(self) -> LearnerConfig:
+        """The agents' learner: the preset with this run's changes."""
+        changes = {k: v for k, v in (("planning", self.planning), ("merge", self.merge),
+                                     ("share_free", self.share_free)) if v is not None}
+        return PRESETS[self.preset].with_(**changes)
 
-def _env() -> dict[str, str]:
+
+def child_env() -> dict[str, str]:
+    """The environment of the fleet's processes: this checkout first on the path, unbuffered
+    output, and the runner's pid (they stop when the runner dies)."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
         os.pathsep)
@@ -183,6 +217,10 @@ class Fleet:
         self._decls.append(self.session.liveliness().declare_subscriber(
             m.key_alive_central(c.fleet), self._on_central, history=True))
 
+    def subscribe(self, key: str, callback: Any) -> None:
+        """Listen on ``key`` with the runner's session until the fleet closes (tests, tools)."""
+        self._decls.append(self.session.declare_subscriber(key, callback))
+
     def stream_camera(self, live: Any) -> None:
         """Show central's annotated camera picture (grid and tracked poses drawn on it, at most
         about 2 Hz: :mod:`central.physical.camera_feed`) in the live view."""
@@ -224,76 +262,76 @@ class Fleet:
         return query_status(self.session, self.config.fleet, timeout_s)
 
     # -- processes --------------------------------------------------------------------------
-    def _spawn(self, args: list[str], log_name: str) -> subprocess.Popen[bytes]:
+    def spawn(self, args: list[str], log_name: str) -> subprocess.Popen[bytes]:
+        """``dynafleet ARGS`` as a child (in its own session), its output appended to OUT/LOG."""
         log = open(self.path(log_name), "ab")  # noqa: SIM115 (closed in close())
         self._logs.append(log)
         return subprocess.Popen([*self.prefix, sys.executable, "-m", "fleet.cli", *args],
                                 stdout=log,
-                                stderr=subprocess.STDOUT, env=_env(), cwd=str(REPO_ROOT),
+                                stderr=subprocess.STDOUT, env=child_env(), cwd=str(REPO_ROOT),
                                 start_new_session=True)
 
-    def world_args(self) -> list[str]:
+    def net(self) -> NetConfig:
+        """How every child reaches the fleet: the run's router and fleet name."""
+        c = self.config
+        return NetConfig(c.fleet, (self.endpoint,), c.zenoh_config, c.lease_ms)
+
+    def world_config(self) -> WorldConfig:
         """The world process of the physical executor (lock-step, robots on the maze starts)."""
         c = self.config
-        args = ["world", "--maze", str(c.maze), "--agents", str(c.agents), "--fleet", c.fleet,
-                "--router", self.endpoint, "--image", c.image, "--camera-hz", str(c.camera_hz),
-                "--seed", str(c.seed)]
-        if c.zenoh_config is not None:
-            args += ["--zenoh-config", str(c.zenoh_config)]
-        return args
+        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net(), image=c.image,
+                           camera_hz=c.camera_hz, seed=c.seed)
+
+    def central_config(self) -> CentralConfig:
+        c = self.config
+        physical = c.executor == "physical"
+        return CentralConfig(
+            maze=None if physical else c.maze, net=self.net(), preset=c.preset,
+            agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
+            executor=c.executor, status_file=self.path("central.json"), link=c.link,
+            camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
+            record=self.path("camera") if physical else None)
+
+    def agent_config(self, k: int, resume: bool = False) -> AgentConfig:
+        c = self.config
+        timeout = c.step_timeout_s or (5.0 if c.executor == "physical"
+                                       else AgentConfig.step_timeout_s)
+        return AgentConfig(
+            agent_id=k, trials=c.trials, net=self.net(), learner=c.learner(), seed=c.seed,
+            run=c.run, coop_loss=LossSpec(c.loss, c.delay_s, c.duplicate),
+            step_loss=c.step_loss, checkpoint=self.checkpoint_path(k),
+            checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
+            tables=self.path("tables") / f"{slug(self.label)}_agent{k}.npz",
+            limits=DriveLimits(max_decisions_per_leg=c.max_decisions_per_leg),
+            step_timeout_s=timeout)
+
+    def _args(self, command: str, config: Any, name: str) -> list[str]:
+        """``COMMAND --config OUT/config/NAME.json``: the child gets its configuration whole."""
+        return [command, "--config", str(write_config(config, self.path("config") /
+                                                       f"{name}.json"))]
+
+    def world_args(self) -> list[str]:
+        return self._args("world", self.world_config(), "world")
 
     def central_args(self) -> list[str]:
-        c = self.config
-        where = (["--maze", str(c.maze)] if c.executor == "grid" else
-                 ["--link", c.link, "--camera-hz", str(c.camera_hz), "--cruise", str(c.cruise),
-                  "--record", str(self.path("camera"))])
-        args = ["central", "--executor", c.executor, *where, "--fleet", c.fleet,
-                "--router", self.endpoint, "--preset", c.preset, "--agents", str(c.agents),
-                "--journal", str(self.path("central.journal")), "--grace", str(c.grace_s),
-                "--status-file", str(self.path("central.json"))]
-        if c.zenoh_config is not None:
-            args += ["--zenoh-config", str(c.zenoh_config)]
-        return args
+        return self._args("central", self.central_config(), "central")
 
     def agent_args(self, k: int, resume: bool = False) -> list[str]:
-        c = self.config
-        args = ["agent", "--id", str(k), "--trials", str(c.trials), "--fleet", c.fleet,
-                "--router", self.endpoint, "--preset", c.preset, "--seed", str(c.seed),
-                "--run", str(c.run), "--loss", str(c.loss), "--delay", str(c.delay_s),
-                "--duplicate", str(c.duplicate), "--step-loss", str(c.step_loss),
-                "--checkpoint", str(self.checkpoint_path(k)),
-                "--checkpoint-every", str(c.checkpoint_every),
-                "--result", str(self.result_path(k)),
-                "--tables", str(self.path("tables") / f"{slug(self.label)}_agent{k}.npz"),
-                "--max-decisions", str(c.max_decisions_per_leg)]
-        if c.planning is not None:
-            args += ["--planning", str(c.planning)]
-        timeout = c.step_timeout_s or (5.0 if c.executor == "physical" else None)
-        if timeout is not None:
-            args += ["--step-timeout", str(timeout)]
-        if c.merge is not None:
-            args += ["--merge", c.merge]
-        if c.share_free:
-            args += ["--share-free"]
-        if c.zenoh_config is not None:
-            args += ["--zenoh-config", str(c.zenoh_config)]
-        if resume:
-            args += ["--resume"]
-        return args
+        return self._args("agent", self.agent_config(k, resume), f"agent_{k}")
 
     def start_world(self) -> None:
-        self.world = self._spawn(self.world_args(), "world.log")
+        self.world = self.spawn(self.world_args(), "world.log")
 
     def start_central(self) -> None:
-        self.central = self._spawn(self.central_args(), "central.log")
+        self.central = self.spawn(self.central_args(), "central.log")
 
     def start_agent(self, k: int, resume: bool = False) -> None:
-        self.agents[k] = self._spawn(self.agent_args(k, resume), f"agent_{k}.log")
+        self.agents[k] = self.spawn(self.agent_args(k, resume), f"agent_{k}.log")
 
     #: What a run leaves in OUT; a new run replaces them (never other files).
     RUN_FILES = ("central.journal", "central.json", "central.log", "world.log", "legs.csv",
                  "summary.json", "agent_*.ckpt", "agent_*.json", "agent_*.log", "tables/*.npz",
-                 "camera/*.png", "camera/*.gif", "camera/*.npz")
+                 "camera/*.png", "camera/*.gif", "camera/*.npz", "config/*.json")
 
     def clear_previous(self) -> int:
         """Remove a previous run's files from OUT (its journal would otherwise be replayed by
@@ -472,7 +510,7 @@ class Fleet:
             for name, v in res["counters"].items():
                 totals[name] = totals.get(name, 0) + int(v)
         results.write_legs_csv(self.path("legs.csv"), rows)
-        lc = learner_config(c.preset, c.planning, c.merge, c.share_free)
+        lc = c.learner()
         summary = results.run_summary(rows, c.trials, lc, c.agents, label, {"loss": c.loss})
         steps = sum(int(r["steps"]) for r in rows)
         central: dict[str, Any] = {}
@@ -565,120 +603,61 @@ def main(config: RunConfig) -> int:
     return 0 if all(c == 0 for c in codes.values()) else 1
 
 
+RUN_FLAGS = {"delay_s": "--delay", "timeout_s": "--timeout", "progress": "--quiet",
+             "json_progress": "--json", "grace_s": "--grace", "lease_ms": "--lease-ms",
+             "step_timeout_s": "--step-timeout", "share_free": "--share-free"}
+
+
 def cli_main(argv: list[str]) -> int:
-    from fleet.options import (
-        Parser,
-        UsageError,
-        non_negative_int,
-        positive_float,
-        positive_int,
-        probability,
-    )
+    from fleet.options import Parser, UsageError, add_config_options, config_from, given
 
     p = Parser(prog="dynafleet run", description="The distributed fleet on this machine.")
-    p.add_argument("--maze", required=True)
-    p.add_argument("--agents", type=positive_int, required=True)
-    p.add_argument("--trials", type=positive_int, required=True, help="legs per agent")
-    p.add_argument("--executor", default="grid", choices=["grid", "physical"])
-    p.add_argument("--image", default="240x180", help="physical: camera image WxH")
-    p.add_argument("--camera-hz", type=positive_float, default=10.0,
-                   help="physical: camera rate")
-    p.add_argument("--link", default="ideal", choices=["ideal", "radio"],
-                   help="physical: radio link model")
-    p.add_argument("--cruise", type=positive_float, default=16.0,
-                   help="physical: cruise wheel speed, rad/s (16: 0.4 m/s)")
-    p.add_argument("--loss", type=probability, default=0.0,
-                   help="drop probability of the cooperation channels")
-    p.add_argument("--delay", type=float, default=0.0, help="cooperation delay, seconds")
-    p.add_argument("--duplicate", type=probability, default=0.0)
-    p.add_argument("--step-loss", type=probability, default=0.0)
-    p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--run", type=non_negative_int, default=0)
-    p.add_argument("--out", required=True)
-    p.add_argument("--preset", default="default", choices=sorted(PRESETS))
-    p.add_argument("--planning", type=non_negative_int, default=None)
-    p.add_argument("--merge", choices=["mirrored", "literal"], default=None)
-    p.add_argument("--share-free", action="store_true", default=None)
-    p.add_argument("--zenoh-config", default=None)
-    p.add_argument("--router", default=None,
-                   help="endpoint of the embedded router (default tcp/127.0.0.1:<free port>)")
-    p.add_argument("--external-router", action="store_true",
-                   help="connect to a running router at --router instead of embedding one")
-    p.add_argument("--fleet", default="run")
-    p.add_argument("--checkpoint-every", type=non_negative_int, default=200)
-    p.add_argument("--timeout", type=positive_float, default=None)
+    shown = ("progress", "json_progress")
+    add_config_options(p, RunConfig, [f for f in RunConfig.__dataclass_fields__
+                                      if f not in shown], flags=RUN_FLAGS, prefix="r.")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--quiet", action="store_true", help="no progress")
-    g.add_argument("--json", action="store_true", help="progress as JSON lines on stdout")
-    p.add_argument("--view", default=None, metavar="HOST:PORT",
-                   help="serve a live web view of the fleet, e.g. 127.0.0.1:8080")
-    p.add_argument("--view-remote", action="store_true",
-                   help="allow --view on a non-loopback address")
-    p.add_argument("--localization", default="camera", choices=["camera", "odometry"],
-                   help="physical: camera tracking by central, or seed2's wheel odometry")
-    p.add_argument("--sensing", default="camera", choices=["camera", "sonar"],
-                   help="physical: the cell ahead from the camera, or seed2's sonar")
-    p.add_argument("--drift", type=float, default=0.005,
-                   help="odometry: wheel-radius error (0: exact dead reckoning)")
-    p.add_argument("--rehome", default="sonar", choices=["sonar", "every"],
-                   help="odometry: re-home when sonar sees the drift, or every 3 trials")
+    add_config_options(g, RunConfig, shown, flags=RUN_FLAGS, prefix="r.")
+    s2 = p.add_argument_group("seed2's single robot (--localization odometry --sensing sonar)")
+    s2.add_argument("--localization", default="camera", choices=["camera", "odometry"],
+                    help="physical: camera tracking by central, or seed2's wheel odometry")
+    s2.add_argument("--sensing", default="camera", choices=["camera", "sonar"],
+                    help="physical: the cell ahead from the camera, or seed2's sonar")
+    s2.add_argument("--drift", type=float, default=0.005,
+                    help="odometry: wheel-radius error (0: exact dead reckoning)")
+    s2.add_argument("--rehome", default="sonar", choices=["sonar", "every"],
+                    help="odometry: re-home when sonar sees the drift, or every 3 trials")
     a = p.parse_args(argv)
-    if not Path(a.maze).exists():
-        raise MazeError(f"{a.maze}: no such maze file")
+    values = given(a, "r.")
+    missing = [f"--{k}" for k in ("maze", "agents", "trials", "out") if k not in values]
+    if missing:
+        raise UsageError(f"the following arguments are required: {', '.join(missing)}")
+    if not Path(values["maze"]).exists():
+        raise MazeError(f"{values['maze']}: no such maze file")
+    config = config_from(RunConfig, values)
     if (a.localization, a.sensing) != ("camera", "camera"):
-        return _seed2_mode(a)
-    try:
-        config = RunConfig(
-            maze=Path(a.maze), agents=a.agents, trials=a.trials, out=Path(a.out),
-            executor=a.executor, loss=a.loss, delay_s=a.delay, duplicate=a.duplicate,
-            step_loss=a.step_loss, seed=a.seed, run=a.run, preset=a.preset,
-            planning=a.planning, merge=a.merge, share_free=a.share_free,
-            zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None, router=a.router,
-            external_router=a.external_router, fleet=a.fleet,
-            checkpoint_every=a.checkpoint_every, timeout_s=a.timeout, progress=not a.quiet,
-            json_progress=a.json, view=a.view, view_remote=a.view_remote, image=a.image,
-            camera_hz=a.camera_hz, link=a.link, cruise=a.cruise)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+        return _seed2_mode(a, config)
     return main(config)
 
 
-def _seed2_mode(a: Any) -> int:
-    """``--localization odometry --sensing sonar``: seed2's single robot (SPEC §7)."""
+def _seed2_mode(a: Any, c: RunConfig) -> int:
+    """``--localization odometry --sensing sonar``: seed2's single robot (DESIGN §7)."""
     from fleet.options import UsageError
     from fleet.seed2 import Seed2Config, Seed2RunConfig, drift_config, run_to_dir
 
     if (a.localization, a.sensing) != ("odometry", "sonar"):
         raise UsageError("seed2's mode is --localization odometry --sensing sonar together "
                          f"(got --localization {a.localization} --sensing {a.sensing})")
-    if a.executor != "physical" or a.agents != 1:
+    if c.executor != "physical" or c.agents != 1:
         raise UsageError("--localization odometry --sensing sonar needs --executor physical "
                          "and --agents 1 (seed2's single robot)")
-    if a.view is not None or a.json:
+    if c.view is not None or c.json_progress:
         raise UsageError("seed2's mode runs in one process: no --view, no --json")
-    lc = learner_config(a.preset, 50 if a.planning is None else a.planning, a.merge,
-                        a.share_free).with_(symmetric=False)  # seed2: 50 steps, no symmetry
+    planning = 50 if c.planning is None else c.planning  # seed2: 50 steps, no symmetry
+    lc = c.learner().with_(planning=planning, symmetric=False)
     try:
-        cfg = Seed2RunConfig(legs=a.trials, seed=a.seed, learner=lc,
+        cfg = Seed2RunConfig(legs=c.trials, seed=c.seed, learner=lc,
                              executor=Seed2Config(odometry=drift_config(a.drift),
                                                   rehome=a.rehome))
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    return run_to_dir(Path(a.maze), Path(a.out), cfg, quiet=a.quiet)
-
-
-def serve_router(endpoint: str, config_file: str | None = None,
-                 lease_ms: int = DEFAULT_LEASE_MS) -> int:
-    """A bare embedded router until SIGTERM/SIGINT (for multi-host and network-fault setups)."""
-    import zenoh
-
-    stop = stop_on_signals()
-    with zenoh.open(router_config([check_endpoint(endpoint)], config_file, lease_ms)):
-        print(f"router listening on {endpoint}", flush=True)
-        stop.wait()
-    return 0
-
-
-if __name__ == "__main__":
-    # ``python -m fleet.runner ENDPOINT [CONFIG]``: a bare router (see deploy/README.md).
-    sys.exit(serve_router(sys.argv[1], sys.argv[2] if len(sys.argv) > 2 else None))
+    return run_to_dir(c.maze, c.out, cfg, quiet=not c.progress)

@@ -470,7 +470,7 @@ class Seed2RunConfig:
     learner: LearnerConfig = field(
         default_factory=lambda: PRESETS["default"].with_(planning=50, symmetric=False))
     executor: Seed2Config = field(default_factory=Seed2Config)
-    cell_size_m: float = 0.25
+    cell_size_m: float = GridFrame.cell_size_m
     max_sim_s: float = 3600.0
     max_decisions_per_leg: int = 2000
 

@@ -27,11 +27,14 @@ import math
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fleet.core.geometry import GridFrame
+from fleet.core.robot import MAX_ROBOTS
 from fleet.wire import messages as m
+from fleet.wire.session import NetConfig
 
 
 @dataclass(frozen=True)
@@ -39,30 +42,45 @@ class WorldConfig:
     """Everything one world process needs."""
 
     maze: Path
+    """Maze file: the floor, its black cells and the goal; robots stand on its starts."""
     agents: int
-    fleet: str = "dynafleet"
-    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    zenoh_config: Path | None = None
-    image: tuple[int, int] = (240, 180)
+    """Number of robots (1-16)."""
+    net: NetConfig = field(default_factory=NetConfig)
+    """The fleet's name and its routers."""
+    image: str = "240x180"
+    """Camera image size WxH, pixels."""
     camera_hz: float = 10.0
+    """Camera rate, frames per second of simulated time."""
     speed: float = 1.0
     """Free-run only: simulated seconds per wall second (0: as fast as possible)."""
     free_run: bool = False
-    cell_size_m: float = 0.25
+    """Advance time by itself instead of on central's step queries."""
+    cell_size_m: float = GridFrame.cell_size_m
+    """Side of a floor cell, metres."""
     seed: int = 0
-    lease_ms: int = 2000
+    """Seed of the camera model's noise and the robots' small start offsets."""
 
     def __post_init__(self) -> None:
-        m.check_fleet(self.fleet)
-        if not 1 <= self.agents <= 16:
-            raise ValueError(f"agents must be in 1..16, got {self.agents}")
+        if not 1 <= self.agents <= MAX_ROBOTS:
+            raise ValueError(f"agents must be in 1..{MAX_ROBOTS}, got {self.agents}")
         if not (math.isfinite(self.camera_hz) and 0.1 <= self.camera_hz <= 240.0):
             raise ValueError(f"camera rate must be in [0.1, 240] Hz, got {self.camera_hz}")
         if not (math.isfinite(self.speed) and 0.0 <= self.speed <= 1000.0):
             raise ValueError(f"speed must be in [0, 1000], got {self.speed}")
-        w, h = self.image
+        w, h = self.image_size
         if not (16 <= w <= m.MAX_IMAGE_SIDE and 16 <= h <= m.MAX_IMAGE_SIDE):
             raise ValueError(f"image must be between 16x16 and {m.MAX_IMAGE_SIDE} a side")
+        if not (math.isfinite(self.cell_size_m) and 0.01 <= self.cell_size_m <= 10.0):
+            raise ValueError(f"cell_size_m must be in [0.01, 10], got {self.cell_size_m}")
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """``(W, H)`` of :attr:`image`."""
+        return parse_image(self.image)
+
+    @property
+    def fleet(self) -> str:
+        return self.net.fleet
 
 
 class WorldNode:
@@ -215,22 +233,21 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
     import zenoh
 
     from fleet.core.maze import MazeError, load_maze
-    from fleet.wire.session import CLOSE_TIMEOUT_S, client_config, exit_watchdog, stop_on_signals
+    from fleet.wire.session import CLOSE_TIMEOUT_S, exit_watchdog, stop_on_signals
     from simworld.world import World
 
     maze = load_maze(config.maze)
     if config.agents > len(maze.starts):
         raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
     stop = stop_on_signals(stop, install_signals)
-    world = World(maze, config.agents, cell_size_m=config.cell_size_m, image_size=config.image,
+    world = World(maze, config.agents, cell_size_m=config.cell_size_m, image_size=config.image_size,
                   seed=config.seed, start_cells=list(maze.starts[:config.agents]))
-    conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
     try:
-        with zenoh.open(conf) as session:
+        with zenoh.open(config.net.client()) as session:
             node = WorldNode(config, session, world)
             mode = "free-run" if config.free_run else "lock-step"
             print(f"world: fleet {config.fleet!r}, maze {maze.name} {maze.rows}x{maze.cols}, "
-                  f"{config.agents} robots, {config.image[0]}x{config.image[1]} at "
+                  f"{config.agents} robots, {config.image} at "
                   f"{config.camera_hz:g} Hz, {mode}", flush=True)
             period = 1.0 / config.camera_hz
             next_wall = time.monotonic()
@@ -258,37 +275,3 @@ def parse_image(text: str) -> tuple[int, int]:
     if not sep or not w.isdigit() or not h.isdigit():
         raise ValueError(f"image size must look like 240x180, got {text!r}")
     return int(w), int(h)
-
-
-def cli_main(argv: list[str]) -> int:
-    from fleet.core.maze import MazeError
-    from fleet.options import Parser, UsageError, non_negative_int, positive_int
-    from fleet.wire.session import check_endpoint
-
-    p = Parser(prog="dynafleet world", description="The pybullet world process (SPEC §7).")
-    p.add_argument("--maze", required=True, help="maze file (robots start on its starts)")
-    p.add_argument("--agents", type=positive_int, required=True, help="number of robots")
-    p.add_argument("--fleet", default="dynafleet")
-    p.add_argument("--router", action="append", default=None,
-                   help="router endpoint (repeatable), default tcp/127.0.0.1:7447")
-    p.add_argument("--zenoh-config", default=None)
-    p.add_argument("--image", default="240x180", help="camera image WxH")
-    p.add_argument("--camera-hz", type=float, default=10.0)
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="free-run: simulated seconds per wall second (0: flat out)")
-    p.add_argument("--free-run", action="store_true",
-                   help="advance time by itself instead of on central's step queries")
-    p.add_argument("--cell-size", type=float, default=0.25)
-    p.add_argument("--seed", type=non_negative_int, default=0)
-    a = p.parse_args(argv)
-    if not Path(a.maze).exists():
-        raise MazeError(f"{a.maze}: no such maze file")
-    try:
-        connect = tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"]))
-        config = WorldConfig(maze=Path(a.maze), agents=a.agents, fleet=a.fleet, connect=connect,
-                             zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None,
-                             image=parse_image(a.image), camera_hz=a.camera_hz, speed=a.speed,
-                             free_run=a.free_run, cell_size_m=a.cell_size, seed=a.seed)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    return main(config)

@@ -207,7 +207,7 @@ class World:
     reading order when there are more robots than starts), facing ``yaw0_rad``.
     """
 
-    def __init__(self, maze: Maze, n_robots: int, cell_size_m: float = 0.25,
+    def __init__(self, maze: Maze, n_robots: int, cell_size_m: float = GridFrame.cell_size_m,
                  image_size: tuple[int, int] = (320, 240), seed: int = 0,
                  camera_model: CameraModel | None = None, watchdog_s: float = DEFAULT_WATCHDOG_S,
                  yaw0_rad: float = 0.0, camera_elevation_deg: float = 62.0,

@@ -22,6 +22,7 @@ import zenoh
 from conftest import wait_until
 
 from central import service
+from central.node import CentralNode
 from fleet import runner
 from fleet.agent.main import AgentConfig
 from fleet.agent.node import AgentNode
@@ -30,6 +31,7 @@ from fleet.core.learner import PRESETS, agent_rng
 from fleet.core.maze import load_maze
 from fleet.wire import messages as m
 from fleet.wire.session import (
+    NetConfig,
     build_config,
     client_config,
     client_settings,
@@ -81,7 +83,7 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
     shape = maze.shape
     with zenoh.open(client_config([router])) as s_agent, \
             zenoh.open(client_config([router])) as s_bad:
-        node = AgentNode(AgentConfig(agent_id=0, trials=1, fleet=fleet), s_agent)
+        node = AgentNode(AgentConfig(agent_id=0, trials=1, net=NetConfig(fleet)), s_agent)
         learner = make_agent(0, shape, maze.starts[0], PRESETS["default"], agent_rng(0, 0, 0))
         assert isinstance(learner, DynaAgent)
         learner.w[...] = np.random.default_rng(1).normal(size=learner.w.shape)
@@ -136,11 +138,10 @@ def test_agent_tables_never_change_under_hostile_input(router: str) -> None:
 def test_central_survives_hostile_queries(router: str) -> None:
     fleet = f"h{uuid.uuid4().hex[:8]}"
     maze = load_maze(MAZE)
-    cfg = service.CentralConfig(maze=MAZE, fleet=fleet, connect=(router,), agents=2)
-    svc = service.StepService(maze, 2, service.rank_for("default", 2))
+    svc = service.StepService.grid(maze, 2, service.rank_for("default", 2))
     with zenoh.open(client_config([router])) as s_central, \
             zenoh.open(client_config([router])) as s_bad:
-        node = service.CentralNode(cfg, s_central, svc)
+        node = CentralNode(s_central, fleet, svc, grace_s=1.0)
         svc.hello(m.Hello(0, 0))
         rng = np.random.default_rng(3)
         payloads = hostile_payloads(maze.shape, victim=0, impostor=1, rng=rng)

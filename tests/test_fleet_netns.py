@@ -87,11 +87,11 @@ def test_fleet_over_a_lossy_kernel_link(tmp_path: Path,
                            router=endpoint, external_router=True, progress=False,
                            fleet=f"n{uuid.uuid4().hex[:8]}")
     fleet = runner.Fleet(cfg)
-    env = runner._env()
+    env = runner.child_env()
     log = open(tmp_path / "router.log", "wb")  # noqa: SIM115
-    router = subprocess.Popen(["ip", "netns", "exec", ns_a, sys.executable, "-m", "fleet.runner",
-                               endpoint], stdout=log, stderr=subprocess.STDOUT, env=env,
-                              cwd=str(REPO))
+    router = subprocess.Popen(["ip", "netns", "exec", ns_a, sys.executable, "-m", "fleet.cli",
+                               "router", "--listen", endpoint], stdout=log,
+                              stderr=subprocess.STDOUT, env=env, cwd=str(REPO))
     try:
         fleet.prefix = ["ip", "netns", "exec", ns_a]
         fleet.start_central()

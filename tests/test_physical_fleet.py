@@ -120,8 +120,7 @@ class _Poses:
 def _start_watched(fleet: runner.Fleet, poses: _Poses) -> None:
     """Start a 1-agent physical fleet, follow the world's ground truth, wait for 3 steps."""
     fleet.start()
-    sub = fleet.session.declare_subscriber(m.key_world_poses(fleet.config.fleet), poses)
-    fleet._decls.append(sub)
+    fleet.subscribe(m.key_world_poses(fleet.config.fleet), poses)
     wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 3, 60.0,
                "3 steps")
 
@@ -135,7 +134,7 @@ def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
         # Through the real command line, as an operator would.
         stop = subprocess.run([sys.executable, "-m", "fleet.cli", "stop", "--fleet", cfg.fleet,
                                "--router", fleet.endpoint], capture_output=True, text=True,
-                              timeout=30, cwd=REPO, env=runner._env())
+                              timeout=30, cwd=REPO, env=runner.child_env())
         assert stop.returncode == 0, stop.stderr
         t_stop, _ = poses.get()
         wait_until(lambda: poses.get()[0] > t_stop + 0.5, 30.0, "0.5 s of sim time after the stop")
@@ -148,7 +147,7 @@ def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
         release = subprocess.run([sys.executable, "-m", "fleet.cli", "stop", "--release",
                                   "--fleet", cfg.fleet, "--router", fleet.endpoint],
                                  capture_output=True, text=True, timeout=30, cwd=REPO,
-                                 env=runner._env())
+                                 env=runner.child_env())
         assert release.returncode == 0, release.stderr
         codes = fleet.wait_agents(120.0)
         assert codes == {0: 0}

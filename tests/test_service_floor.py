@@ -11,7 +11,7 @@ from fleet.wire import messages as m
 
 def test_finished_agent_leaves_the_floor_and_blocks_nobody():
     maze = parse_maze("0.1\n..G\n")
-    svc = StepService(maze, 2, rank_for("default", 2))
+    svc = StepService.grid(maze, 2, rank_for("default", 2))
     svc.hello(m.Hello(0, 0))
     svc.hello(m.Hello(1, 0))
     # Agent 1 steps into the middle cell of row 0 ...

@@ -388,8 +388,14 @@ def test_zenoh_source_without_a_maze_takes_grid_and_goal_from_views() -> None:
 def test_zenoh_source_over_a_real_session() -> None:
     """Progress, liveliness and central's status over zenoh on loopback."""
     zenoh = pytest.importorskip("zenoh")
-    from central.service import CentralConfig, CentralNode, StepService, rank_for
-    from fleet.wire.session import client_config, free_port, router_config, tcp_endpoint
+    from central.node import CentralNode
+    from central.service import StepService, rank_for
+    from fleet.wire.session import (
+        client_config,
+        free_port,
+        router_config,
+        tcp_endpoint,
+    )
 
     ep = tcp_endpoint(free_port())
     maze = load_maze(MAZE)
@@ -399,8 +405,8 @@ def test_zenoh_source_over_a_real_session() -> None:
         live = LiveView(router, fleet, "127.0.0.1:0", maze=maze, agents=2, period_s=0.1).start()
         live.source.debounce_s = 0.2
         central_s = zenoh.open(client_config([ep], lease_ms=1000))
-        node = CentralNode(CentralConfig(maze=MAZE, fleet=fleet), central_s,
-                           StepService(maze, 2, rank_for("default", 2)))
+        node = CentralNode(central_s, fleet, StepService.grid(maze, 2, rank_for("default", 2)),
+                           grace_s=1.0)
         try:
             tokens = [agent_s.liveliness().declare_token(m.key_alive_agent(fleet, k))
                       for k in (0, 1)]
@@ -422,8 +428,8 @@ def test_zenoh_source_over_a_real_session() -> None:
             central_s.close()
             wait_until(lambda: not doc()["central_alive"], what="central shown unreachable")
             central_s = zenoh.open(client_config([ep], lease_ms=1000))
-            node = CentralNode(CentralConfig(maze=MAZE, fleet=fleet), central_s,
-                               StepService(maze, 2, rank_for("default", 2)))
+            node = CentralNode(central_s, fleet,
+                               StepService.grid(maze, 2, rank_for("default", 2)), grace_s=1.0)
             wait_until(lambda: doc()["central_alive"], what="central back")
             tokens[0].undeclare()
         finally:
@@ -441,7 +447,7 @@ def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
     from fleet.agent.node import AgentNode
     from fleet.core.agents import make_agent
     from fleet.core.learner import DiscoveryKind, agent_rng
-    from fleet.wire.session import client_config, free_port, router_config, tcp_endpoint
+    from fleet.wire.session import NetConfig, client_config, free_port, router_config, tcp_endpoint
 
     ep = tcp_endpoint(free_port())
     maze = load_maze(MAZE)
@@ -450,7 +456,8 @@ def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
         live = LiveView(router, fleet, "127.0.0.1:0", maze=maze, agents=2, period_s=0.1).start()
         agent_s = zenoh.open(client_config([ep]))
         try:
-            node = AgentNode(AgentConfig(agent_id=1, trials=1, fleet=fleet, view_period_s=60.0),
+            node = AgentNode(AgentConfig(agent_id=1, trials=1, net=NetConfig(fleet),
+                                         view_period_s=60.0),
                              agent_s)
             learner = make_agent(1, maze.shape, maze.starts[1], PRESETS["default"],
                                  agent_rng(0, 0, 1))
@@ -475,7 +482,7 @@ def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
             assert np.abs(w - learner.policy()).max() < 0.01
             assert a1["E"][0][5] == 750
             node.close()
-            big = AgentNode(AgentConfig(agent_id=0, trials=1, fleet=fleet), agent_s)
+            big = AgentNode(AgentConfig(agent_id=0, trials=1, net=NetConfig(fleet)), agent_s)
             big.learner = make_agent(0, (80, 80), (0, 0), PRESETS["default"],
                                      agent_rng(0, 0, 0))
             big.publish_view(force=True)

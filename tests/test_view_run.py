@@ -223,7 +223,7 @@ def test_physical_central_serves_the_view_with_its_camera(tmp_path: Path) -> Non
     try:
         fleet.open()
         fleet.start_world()
-        fleet.central = fleet._spawn([*fleet.central_args(), "--view", f"127.0.0.1:{port}"],
+        fleet.central = fleet.spawn([*fleet.central_args(), "--view", f"127.0.0.1:{port}"],
                                      "central.log")
         fleet.start_agent(0)
         jpeg = wait_until(lambda: get_bytes(url + "camera.jpg"), 120, "central's camera picture")

@@ -172,6 +172,7 @@ class PhysicalExecutor:
         self.vision: CellVisionResult = classify_cells(image, self.loop.calibration, self.frame,
                                                        vision)
         self._cell: list[Cell] = [self._measured_cell(k) for k in range(self.n)]
+        self._starts = dict(enumerate(self._cell))
         for k, c in enumerate(self._cell):
             if not self.frame.contains(c) or self.vision.classes[c] == CellClass.OBSTACLE:
                 raise RuntimeError(f"robot {k} stands on {c}, which is not a free cell")
@@ -186,6 +187,27 @@ class PhysicalExecutor:
         self._stats = ExecutorStats()
 
     # ---------------------------------------------------------------- what central sees
+
+    #: Steps take simulated time: central's loop pumps :meth:`advance`, callbacks only queue.
+    synchronous = False
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        return (self.frame.rows, self.frame.cols)
+
+    @property
+    def starts(self) -> dict[int, Cell]:
+        """Where the camera saw every robot when the executor started."""
+        return dict(self._starts)
+
+    def claim(self, agent: int, cell: Cell) -> bool:
+        return False  # the camera measures where a robot is: an agent's word changes nothing
+
+    def place(self, agent: int, cell: Cell) -> None:
+        pass  # a real robot stands where it stands
+
+    def vacate(self, agent: int) -> None:
+        pass  # the robot of a dead agent still stands on its cell: others drive around it
 
     @property
     def sim_time_s(self) -> float:

@@ -10,18 +10,12 @@ from __future__ import annotations
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from fleet.agent.node import EXIT_STOPPED, AgentNode
-from fleet.core.learner import PRESETS, LearnerConfig
+from fleet.core.driver import DriveLimits
+from fleet.core.learner import LearnerConfig
 from fleet.wire import messages as m
-from fleet.wire.session import (
-    CLOSE_TIMEOUT_S,
-    LossSpec,
-    client_config,
-    exit_watchdog,
-    stop_on_signals,
-)
+from fleet.wire.session import CLOSE_TIMEOUT_S, LossSpec, NetConfig, exit_watchdog, stop_on_signals
 
 
 @dataclass(frozen=True)
@@ -29,39 +23,47 @@ class AgentConfig:
     """Everything one agent process needs (the maze is not part of it)."""
 
     agent_id: int
+    """The agent's id K: it drives robot K and starts on start K of the maze."""
     trials: int
     """Legs to complete (one leg = one trial of seed2, half a trial of seed1)."""
-    fleet: str = "dynafleet"
-    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    zenoh_config: Path | None = None
+    net: NetConfig = field(default_factory=NetConfig)
+    """The fleet's name and its routers."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """The learner's parameters (a preset with changes)."""
     seed: int = 0
+    """Seed of the agent's generator (with run and id: the same stream in any process)."""
     run: int = 0
+    """Run number, for independent runs with one seed."""
     coop_loss: LossSpec = field(default_factory=LossSpec)
     """Loss, delay and duplication of the cooperation channels (discovery and value)."""
     step_loss: float = 0.0
     """Probability of losing a step request, and independently its reply."""
     checkpoint: Path | None = None
+    """Checkpoint file (tables, model, counters, seq, generator state)."""
     checkpoint_every: int = 200
     """Real steps between checkpoints (0: only at leg ends and on SIGTERM)."""
     resume: bool = False
+    """Continue from the checkpoint."""
     result: Path | None = None
     """Where the final JSON (legs and counters) is written."""
     tables: Path | None = None
-    """Where the final tables (``E``, ``w``, model, first-goal snapshot) are written, in the
-    experiment's ``tables/*.npz`` format (for ``dynafleet plot``)."""
-    max_decisions_per_leg: int = 100_000
+    """Where the final tables (E, w, model, first-goal snapshot) are written, in the
+    experiment's tables/*.npz format (for dynafleet plot)."""
+    limits: DriveLimits = field(default_factory=DriveLimits)
+    """When a leg is given up as unfinished."""
     step_timeout_s: float = 1.0
+    """Seconds to wait for central's answer to one step query."""
     backoff_min_s: float = 0.001
+    """First pause before a retry, seconds (doubling up to backoff_max_s)."""
     backoff_max_s: float = 0.2
+    """Longest pause between retries, seconds."""
     progress_period_s: float = 0.25
+    """Seconds between progress messages."""
     view_period_s: float = 0.5
     """Seconds between publications of the tables for the live view (and one at every leg
     end and at the finish); 0: at leg ends and the finish only."""
-    lease_ms: int = 2000
 
     def __post_init__(self) -> None:
-        m.check_fleet(self.fleet)
         if not 0 <= self.agent_id < m.MAX_AGENTS:
             raise ValueError(f"agent id must be in 0..{m.MAX_AGENTS - 1}, got {self.agent_id}")
         if self.trials < 1:
@@ -72,6 +74,17 @@ class AgentConfig:
             raise ValueError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
         if self.resume and self.checkpoint is None:
             raise ValueError("--resume needs a checkpoint file")
+        if not self.learner.symmetric:
+            raise ValueError("a distributed agent walks back to its start (symmetric learning); "
+                             "being put back on the start by hand exists in dynafleet experiment "
+                             "and in seed2's mode only")
+        for name in ("step_timeout_s", "backoff_min_s", "backoff_max_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+    @property
+    def fleet(self) -> str:
+        return self.net.fleet
 
 
 def main(config: AgentConfig, stop: threading.Event | None = None,
@@ -80,9 +93,8 @@ def main(config: AgentConfig, stop: threading.Event | None = None,
     import zenoh
 
     stop = stop_on_signals(stop, install_signals)
-    conf = client_config(list(config.connect), config.zenoh_config, config.lease_ms)
     code = EXIT_STOPPED
-    with zenoh.open(conf) as session:
+    with zenoh.open(config.net.client()) as session:
         node = AgentNode(config, session, stop)
         try:
             if node.join():
@@ -94,77 +106,3 @@ def main(config: AgentConfig, stop: threading.Event | None = None,
                 exit_watchdog(code, CLOSE_TIMEOUT_S)
             node.close()
     return code
-
-
-def learner_config(preset: str, planning: int | None = None, merge: str | None = None,
-                   share_free: bool | None = None) -> LearnerConfig:
-    if preset not in PRESETS:
-        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
-    cfg = PRESETS[preset]
-    changes: dict[str, Any] = {}
-    if planning is not None:
-        changes["planning"] = planning
-    if merge is not None:
-        changes["merge"] = merge
-    if share_free is not None:
-        changes["share_free"] = share_free
-    return cfg.with_(**changes) if changes else cfg
-
-
-def cli_main(argv: list[str]) -> int:
-    from fleet.options import (
-        Parser,
-        UsageError,
-        non_negative_int,
-        positive_float,
-        positive_int,
-        probability,
-    )
-    from fleet.wire.session import check_endpoint
-
-    p = Parser(prog="dynafleet agent", description="One robot agent process.")
-    p.add_argument("--id", type=non_negative_int, required=True, help="agent id K")
-    p.add_argument("--trials", type=positive_int, required=True, help="legs to complete")
-    p.add_argument("--fleet", default="dynafleet")
-    p.add_argument("--router", action="append", default=None,
-                   help="router endpoint (repeatable), default tcp/127.0.0.1:7447")
-    p.add_argument("--zenoh-config", default=None)
-    p.add_argument("--preset", default="default", choices=sorted(PRESETS))
-    p.add_argument("--planning", type=non_negative_int, default=None)
-    p.add_argument("--merge", choices=["mirrored", "literal"], default=None)
-    p.add_argument("--share-free", action="store_true", default=None)
-    p.add_argument("--seed", type=non_negative_int, default=0)
-    p.add_argument("--run", type=non_negative_int, default=0)
-    p.add_argument("--loss", type=probability, default=0.0,
-                   help="drop probability of the cooperation channels")
-    p.add_argument("--delay", type=float, default=0.0, help="cooperation delay, seconds")
-    p.add_argument("--duplicate", type=probability, default=0.0)
-    p.add_argument("--step-loss", type=probability, default=0.0,
-                   help="drop probability of step requests and of replies")
-    p.add_argument("--checkpoint", default=None, help="checkpoint file")
-    p.add_argument("--checkpoint-every", type=non_negative_int, default=200)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--result", default=None, help="final result JSON file")
-    p.add_argument("--tables", default=None, help="final tables (.npz, for dynafleet plot)")
-    p.add_argument("--max-decisions", type=positive_int, default=100_000)
-    p.add_argument("--step-timeout", type=positive_float, default=1.0)
-    a = p.parse_args(argv)
-    try:
-        config = AgentConfig(
-            agent_id=a.id, trials=a.trials, fleet=a.fleet,
-            connect=tuple(check_endpoint(e) for e in (a.router or ["tcp/127.0.0.1:7447"])),
-            zenoh_config=Path(a.zenoh_config) if a.zenoh_config else None,
-            learner=learner_config(a.preset, a.planning, a.merge, a.share_free),
-            seed=a.seed, run=a.run,
-            coop_loss=LossSpec(a.loss, a.delay, a.duplicate), step_loss=a.step_loss,
-            checkpoint=Path(a.checkpoint) if a.checkpoint else None,
-            checkpoint_every=a.checkpoint_every, resume=a.resume,
-            result=Path(a.result) if a.result else None,
-            tables=Path(a.tables) if a.tables else None, max_decisions_per_leg=a.max_decisions,
-            step_timeout_s=a.step_timeout)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    try:
-        return main(config)
-    except ValueError as exc:  # an unusable checkpoint
-        raise UsageError(str(exc)) from None

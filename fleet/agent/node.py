@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 from fleet.agent.step_client import ZenohStepClient
 from fleet.core.agents import Agent, make_agent
-from fleet.core.driver import DriveLimits, Driver, StepResult
+from fleet.core.driver import Driver, StepResult
 from fleet.core.grid import on_grid, step_cell
 from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
 from fleet.wire import messages as m
@@ -331,7 +331,7 @@ class AgentNode:
         a = self._learner()
         cfg = self.config
         driver = Driver([a], self.client, cfg.trials, network=self,
-                        limits=DriveLimits(max_decisions_per_leg=cfg.max_decisions_per_leg),
+                        limits=cfg.limits,
                         seq=[self._seq], on_result=self._after_result)
         self.driver = driver
         while driver.running and not self.stop.is_set():

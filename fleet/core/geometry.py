@@ -73,12 +73,14 @@ class GridFrame:
         return out
 
 
-def cell_center(cell: Cell, rows: int, cell_size_m: float = 0.25) -> tuple[float, float]:
+def cell_center(cell: Cell, rows: int,
+                cell_size_m: float = GridFrame.cell_size_m) -> tuple[float, float]:
     """Ground ``(x_m, y_m)`` of a cell center (see :class:`GridFrame`)."""
     return GridFrame(rows, 1, cell_size_m).cell_center(cell)
 
 
-def cell_of(x_m: float, y_m: float, rows: int, cell_size_m: float = 0.25) -> Cell:
+def cell_of(x_m: float, y_m: float, rows: int,
+            cell_size_m: float = GridFrame.cell_size_m) -> Cell:
     """The ``(row, col)`` under a ground point (see :class:`GridFrame`)."""
     return GridFrame(rows, 1, cell_size_m).cell_of(x_m, y_m)
 

@@ -41,6 +41,9 @@ class GridExecutor:
         self.cells: dict[int, Cell] = dict(self.starts) if placed else {}
         self._pending: list[tuple[int, int, int]] = []
 
+    #: Every step is answered in ``advance(0.0)``, cheaply: central answers inside the query.
+    synchronous = True
+
     # -- what central sees -------------------------------------------------------------------
     @property
     def grid_shape(self) -> tuple[int, int]:
@@ -69,10 +72,16 @@ class GridExecutor:
             raise ValueError(f"cannot place robot {agent} on {cell}: not a free cell")
         self.cells[agent] = cell
 
+    def claim(self, agent: int, cell: Cell) -> bool:
+        """A resumed agent says it stands on ``cell``: believable when the cell is free."""
+        return self.is_free(cell)
+
     def lift(self, agent: int) -> None:
         """Take ``agent``'s robot off the floor: it blocks nobody (finished, or gone)."""
         self._check(agent)
         self.cells.pop(agent, None)
+
+    vacate = lift
 
     def _check(self, agent: int) -> None:
         if not 0 <= agent < self.n:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, replace
 from enum import IntEnum
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
@@ -55,11 +55,25 @@ class PolicyValue:
 Message = Discovery | PolicyValue
 
 
+LearnerKind = Literal["dyna-ac", "dyna-q"]
+Merge = Literal["mirrored", "literal"]
+Actor = Literal["paper", "bounded"]
+Escape = Literal["paper", "retreat"]
+Preset = Literal["default", "paper"]
+
+
+def check_choice(name: str, value: Any, kind: Any) -> None:
+    """ValueError naming ``value`` unless it is one of the ``Literal`` ``kind``'s choices."""
+    choices = get_args(kind)
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {', '.join(map(str, choices))}, got {value!r}")
+
+
 @dataclass(frozen=True)
 class LearnerConfig:
     """Parameters of one agent's learner. Paper values from seed1 §4 unless said otherwise."""
 
-    learner: str = "dyna-ac"
+    learner: LearnerKind = "dyna-ac"
     """``dyna-ac`` (the papers) or ``dyna-q`` (Sutton & Barto's tabular baseline)."""
     alpha: float = 4.0
     """Policy learning rate (seed1: 4)."""
@@ -71,17 +85,17 @@ class LearnerConfig:
     """Hypothetical steps after every real step (seed1: 100, seed2: 50)."""
     symmetric: bool = True
     """Walk back to the start learning (seed1 §2.2); off: put back on the start after a leg."""
-    merge: str = "mirrored"
+    merge: Merge = "mirrored"
     """``mirrored``: exchange policy values in the outward frame (SPEC §5); ``literal``: as is."""
     share_free: bool = True
     """Record both cells of a received transition as FREE in the receiver's world model."""
-    actor: str = "bounded"
+    actor: Actor = "bounded"
     """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in
     ``[-w_max, w_max]`` so every executable action keeps a probability of at least
     ``exp(-2 w_max) / 4`` (see :func:`min_action_probability`)."""
     w_max: float = 3.0
     """Bound on policy values with ``actor='bounded'``."""
-    escape: str = "retreat"
+    escape: Escape = "retreat"
     """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower
     priority yields and retreats on a non-backtracking random walk for a random number of steps
     drawn from a window that doubles with every repeated conflict (binary exponential backoff)."""
@@ -95,14 +109,9 @@ class LearnerConfig:
     """Dyna-Q step size."""
 
     def __post_init__(self) -> None:
-        if self.learner not in ("dyna-ac", "dyna-q"):
-            raise ValueError(f"learner must be 'dyna-ac' or 'dyna-q', got {self.learner!r}")
-        if self.merge not in ("mirrored", "literal"):
-            raise ValueError(f"merge must be 'mirrored' or 'literal', got {self.merge!r}")
-        if self.actor not in ("paper", "bounded"):
-            raise ValueError(f"actor must be 'paper' or 'bounded', got {self.actor!r}")
-        if self.escape not in ("paper", "retreat"):
-            raise ValueError(f"escape must be 'paper' or 'retreat', got {self.escape!r}")
+        for name, kind in (("learner", LearnerKind), ("merge", Merge), ("actor", Actor),
+                           ("escape", Escape)):
+            check_choice(name, getattr(self, name), kind)
         for name in ("alpha", "beta", "q_alpha", "w_max"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
@@ -127,7 +136,7 @@ class LearnerConfig:
 
 #: ``paper``: the algorithm exactly as the papers write it. ``default``: dynafleet's measured
 #: improvements (README, "What the paper algorithm gets wrong").
-PRESETS: dict[str, LearnerConfig] = {
+PRESETS: dict[Preset, LearnerConfig] = {
     "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False),
     "default": LearnerConfig(),
 }

@@ -25,8 +25,6 @@ from typing import Any
 import numpy as np
 
 LOCALHOST = "127.0.0.1"
-#: Lease of the transport: a hung peer is declared gone after about this long (ZENOH_NOTES).
-DEFAULT_LEASE_MS = 2000
 
 
 def free_port() -> int:
@@ -47,11 +45,42 @@ def check_endpoint(endpoint: str) -> str:
     proto, _, rest = endpoint.partition("/")
     host, _, port = rest.rpartition(":")
     if proto not in ("tcp", "udp", "tls", "quic", "ws") or not host or not port.isdigit():
-        raise ValueError(f"endpoint must look like tcp/127.0.0.1:7447, got {endpoint!r}")
+        raise ValueError(f"endpoint must look like tcp/HOST:PORT, got {endpoint!r}")
     return endpoint
 
 
-def _base(lease_ms: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class NetConfig:
+    """How a process reaches its fleet: the fleet's name and the routers to connect to."""
+
+    fleet: str = "dynafleet"
+    """Fleet name: every key is under dynafleet/<fleet>/ (1-64 of letters, digits, _ and -)."""
+    connect: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    """Router endpoint to connect to (repeatable)."""
+    zenoh_config: Path | None = None
+    """A zenoh JSON5 file merged under the defaults (credentials, TLS, access control)."""
+    lease_ms: int = 2000
+    """Transport lease, ms: a hung peer is declared gone after about this long."""
+
+    def __post_init__(self) -> None:
+        from fleet.wire.messages import check_fleet
+
+        check_fleet(self.fleet)
+        if not self.connect:
+            raise ValueError("at least one router endpoint is needed")
+        for e in self.connect:
+            check_endpoint(e)
+        if not 100 <= self.lease_ms <= 600_000:
+            raise ValueError(f"lease_ms must be in 100..600000, got {self.lease_ms}")
+
+    def client(self) -> Any:
+        """The ``zenoh.Config`` of a client of this fleet."""
+        return client_config(list(self.connect), self.zenoh_config, self.lease_ms)
+
+
+def _base(lease_ms: int | None) -> dict[str, Any]:
+    if lease_ms is None:
+        lease_ms = NetConfig.lease_ms
     return {
         "scouting/multicast/enabled": False,
         "scouting/gossip/enabled": False,
@@ -59,15 +88,15 @@ def _base(lease_ms: int) -> dict[str, Any]:
     }
 
 
-def router_settings(listen: list[str], lease_ms: int = DEFAULT_LEASE_MS) -> dict[str, Any]:
-    """Flat ``path -> value`` settings of an embedded router."""
+def router_settings(listen: list[str], lease_ms: int | None = None) -> dict[str, Any]:
+    """Flat ``path -> value`` settings of an embedded router (lease: :class:`NetConfig`'s)."""
     s = {"mode": "router", "listen/endpoints": [check_endpoint(e) for e in listen],
          "connect/endpoints": []}
     s.update(_base(lease_ms))
     return s
 
 
-def client_settings(connect: list[str], lease_ms: int = DEFAULT_LEASE_MS) -> dict[str, Any]:
+def client_settings(connect: list[str], lease_ms: int | None = None) -> dict[str, Any]:
     """Flat ``path -> value`` settings of a client that waits until its router answers."""
     s = {"mode": "client", "connect/endpoints": [check_endpoint(e) for e in connect],
          "connect/timeout_ms": -1}
@@ -112,12 +141,12 @@ def build_config(settings: dict[str, Any], config_file: str | Path | None = None
 
 
 def router_config(listen: list[str], config_file: str | Path | None = None,
-                  lease_ms: int = DEFAULT_LEASE_MS) -> Any:
+                  lease_ms: int | None = None) -> Any:
     return build_config(router_settings(listen, lease_ms), config_file)
 
 
 def client_config(connect: list[str], config_file: str | Path | None = None,
-                  lease_ms: int = DEFAULT_LEASE_MS) -> Any:
+                  lease_ms: int | None = None) -> Any:
     return build_config(client_settings(connect, lease_ms), config_file)
 
 
@@ -236,7 +265,7 @@ class LossyLink:
 
 
 __all__ = [
-    "DEFAULT_LEASE_MS", "LossSpec", "LossyLink", "build_config", "check_endpoint",
+    "LossSpec", "NetConfig", "LossyLink", "build_config", "check_endpoint",
     "client_config", "client_settings", "free_port", "loss_rng", "router_config",
     "router_settings", "tcp_endpoint",
 ]
@@ -258,6 +287,20 @@ def exit_watchdog(code: int, timeout_s: float = CLOSE_TIMEOUT_S) -> threading.Ti
     t.daemon = True
     t.start()
     return t
+
+
+def serve_router(listen: list[str], config_file: str | Path | None = None,
+                 lease_ms: int | None = None) -> int:
+    """A bare router (zenoh's own, from eclipse-zenoh) until SIGTERM/SIGINT: for fleets across
+    machines, one per site, and for network-fault setups."""
+    import zenoh
+
+    stop = stop_on_signals()
+    conf = router_config([check_endpoint(e) for e in listen], config_file, lease_ms)
+    with zenoh.open(conf):
+        print(f"router listening on {', '.join(listen)}", flush=True)
+        stop.wait()
+    return 0
 
 
 def undeclare_all(*declarations: Any) -> None:

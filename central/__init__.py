@@ -1,1 +1,1 @@
-"""dynafleet central: arbitration, step service, tracking, cell vision and control (SPEC §6-7)."""
+"""dynafleet central: arbitration, step service, tracking, cell vision and control (DESIGN §6-7)."""

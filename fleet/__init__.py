@@ -1,1 +1,1 @@
-"""dynafleet agents: the Dyna learner with symmetric and cooperative extensions (SPEC §3-6)."""
+"""dynafleet agents: the Dyna learner with symmetric and cooperative extensions (DESIGN §3-6)."""

@@ -1,6 +1,6 @@
 """``dynafleet demo``: the main job on its embedded defaults, with nothing to start by hand.
 
-By default the physical fleet (SPEC §7): an embedded zenoh router, the pybullet world process,
+By default the physical fleet (DESIGN §7): an embedded zenoh router, the pybullet world process,
 central with camera tracking, cell vision and control (not given the maze), and two agent
 processes with symmetric cooperative learning on the two-robot maze, 5 trials out and back.
 Live progress on the terminal; then the steps per trial, the results in the experiment's format

@@ -16,7 +16,7 @@
   every tracked robot drawn as a circle and a heading line.
 - :func:`cli_main` -- ``dynafleet plot DIR [--formats png,svg] [--out FIGDIR]``.
 
-Conventions (SPEC §2): row 0 at the top, arrays ``[row, col]``, policies ``[row, col, action]``
+Conventions (DESIGN §2): row 0 at the top, arrays ``[row, col]``, policies ``[row, col, action]``
 with ``LEFT=0, RIGHT=1, UP=2 (row-1), DOWN=3 (row+1)``; model cells ``0`` unknown, ``1`` free,
 ``2`` obstacle. Every ``plot_*`` function writes one file per format (``path`` with its suffix
 replaced) and returns the written paths; the matching ``_build_*`` function returns the
@@ -49,7 +49,7 @@ from central.physical.recorder import OVERLAY_DATA
 Cell = tuple[int, int]
 Panel = tuple[str, np.ndarray, np.ndarray, np.ndarray]
 
-#: ``(d_row, d_col)`` per action, SPEC order LEFT, RIGHT, UP, DOWN.
+#: ``(d_row, d_col)`` per action, in the order of DESIGN §2: LEFT, RIGHT, UP, DOWN.
 _DELTAS = ((0, -1), (0, 1), (-1, 0), (1, 0))
 UNKNOWN, FREE, OBSTACLE = 0, 1, 2
 

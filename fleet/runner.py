@@ -1,4 +1,4 @@
-"""``dynafleet run``: the whole distributed fleet on one machine (SPEC §1, §8, §9).
+"""``dynafleet run``: the whole distributed fleet on one machine (DESIGN §1, §8, §9).
 
 Starts an embedded zenoh router (a Python session in router mode on ``tcp/127.0.0.1:PORT``),
 one central process and N agent processes (fresh interpreters, never forked after a session
@@ -9,7 +9,7 @@ format of :mod:`fleet.results`, beside each process's log, result JSON, checkpoi
 journal.
 
 ``--executor physical`` also starts the pybullet world process (:mod:`simworld.process`, robots on
-the maze's starts) before central, which is then not given the maze (SPEC §7); agents get a
+the maze's starts) before central, which is then not given the maze (DESIGN §7); agents get a
 longer step timeout, since a real move takes seconds.
 
 :class:`Fleet` is the process supervisor; the multi-process tests and the benchmark use it to
@@ -578,7 +578,7 @@ def main(config: RunConfig) -> int:
         codes = {k: p.poll() for k, p in fleet.agents.items()}
     finally:
         # A second Ctrl-C or SIGTERM while the fleet stops must not cut the cleanup short: a
-        # zenoh session left open hangs the interpreter at exit (ZENOH_NOTES trap 1).
+        # zenoh session with callbacks left open hangs the interpreter at exit.
         old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:

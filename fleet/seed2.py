@@ -1,4 +1,4 @@
-"""seed2's single real robot as an executor: odometry + sonar, no camera (SPEC §7, seed2 §3-5).
+"""seed2's single real robot as an executor: odometry + sonar, no camera (DESIGN §7, seed2 §3-5).
 
 ``--localization odometry --sensing sonar``. One robot in a :class:`~simworld.world.World` built
 with raised obstacles (``obstacles="raised"``, walls around the grid: seed2 §5's fiberboards and

@@ -1,1 +1,1 @@
-"""dynafleet simworld: the pybullet world with its overhead camera (SPEC §7)."""
+"""dynafleet simworld: the pybullet world with its overhead camera (DESIGN §7)."""

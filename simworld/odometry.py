@@ -1,4 +1,4 @@
-"""Wheel-encoder odometry with drift, for seed2's single-robot mode (SPEC §7, seed2 §4-5).
+"""Wheel-encoder odometry with drift, for seed2's single-robot mode (DESIGN §7, seed2 §4-5).
 
 seed2's Robuter knew its position only from the encoders of its two driven wheels, and the
 accumulated error forced the experimenters to reset the robot by hand "once every 3-4 trials".

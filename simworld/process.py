@@ -1,4 +1,4 @@
-"""``dynafleet world``: the pybullet world in its own process, behind zenoh keys (SPEC §7, §8).
+"""``dynafleet world``: the pybullet world in its own process, behind zenoh keys (DESIGN §7, §8).
 
 The process owns one :class:`simworld.world.World` built from the maze (robots on the maze's
 starts; central is never given the maze) and serves it on the fleet's ``world`` keys
@@ -104,7 +104,7 @@ class WorldNode:
         import zenoh
 
         # Step queries go to a channel served by the main thread (rendering and publishing are
-        # not done inside zenoh callbacks, ZENOH_NOTES trap 5).
+        # not done inside zenoh callbacks, which must neither block nor call zenoh).
         self._steps = session.declare_queryable(m.key_world_step(f),
                                                 zenoh.handlers.FifoChannel(64))
         self._decls = [

@@ -1,4 +1,4 @@
-"""Ultrasonic range sensors as pybullet ray casts (SPEC §7, seed2 §4).
+"""Ultrasonic range sensors as pybullet ray casts (DESIGN §7, seed2 §4).
 
 seed2's Robuter detected obstacles with the sonar transducers on its sides: a reading closer than
 a calibrated threshold is an obstacle. :class:`Sonar` casts a small fan of rays (the beam's

@@ -1,6 +1,6 @@
 """The physical world: a pybullet floor maze, differential-drive robots and an overhead camera.
 
-Implements the simulated setup of SPEC §7 (seed1 §3.1-3.2, Figure 3): a floor of square cells with
+Implements the simulated setup of DESIGN §7 (seed1 §3.1-3.2, Figure 3): a floor of square cells with
 black cells as obstacles, a goal marker, fiducial discs at surveyed ground points, N small
 differential-drive robots (two velocity-driven wheels and two frictionless casters, a colored top
 plate and a white heading cue) and one camera at an elevated, oblique position whose image covers
@@ -14,7 +14,7 @@ standing in their cells, with walls around the grid (the room's walls), which so
 pybullet runs in DIRECT mode, one client per :class:`World`, so several worlds can coexist in one
 process. Nothing here knows about transport; the zenoh process wraps this class.
 
-Measured pitfalls that shape the code (see ``SIM_NOTES.md``): base inertial origin at ``0 0 0``,
+Measured pitfalls that shape the code (DESIGN §7): base inertial origin at ``0 0 0``,
 ``URDF_USE_IMPLICIT_CYLINDER``, casters raised 1 mm with zero friction, column-major pybullet
 matrices, flat meshes for the plate and the cue (TinyRenderer smooths cylinder caps), no shadows.
 """
@@ -422,7 +422,7 @@ class World:
         return self._sim_steps * PHYSICS_DT_S
 
     def lift(self, robot: int) -> None:
-        """Take robot ``robot`` off the floor, as a person would lift it away (SPEC §6).
+        """Take robot ``robot`` off the floor, as a person would lift it away (DESIGN §6).
 
         It is parked far outside the camera's view, its wheels stopped; later wheel commands
         to it are ignored. Used when its agent has finished its trials.

@@ -1,4 +1,4 @@
-"""Conflict arbitration (SPEC §6): same target, swap, robot ahead, chains, priorities."""
+"""Conflict arbitration (DESIGN §6): same target, swap, robot ahead, chains, priorities."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The distributed fleet with real processes over real zenoh sessions on loopback (SPEC §1, §5).
+"""The distributed fleet with real processes over real zenoh sessions on loopback (DESIGN §1, §5).
 
 One agent without loss is the same learner as :func:`fleet.core.sim.run_fleet`; 2 and 4 agents
 finish with 0 %, 30 % and 100 % loss on the cooperation channels, and every real step is

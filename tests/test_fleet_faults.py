@@ -1,4 +1,4 @@
-"""Faults with real processes (SPEC §8): step loss, kill -9 of an agent, central restarted.
+"""Faults with real processes (DESIGN §8): step loss, kill -9 of an agent, central restarted.
 
 Every wait is on an event (progress, status, process exit) with a timeout, never a fixed sleep.
 """

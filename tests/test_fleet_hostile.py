@@ -1,4 +1,4 @@
-"""Hostile input on every key, and a secured router (SPEC §8).
+"""Hostile input on every key, and a secured router (DESIGN §8).
 
 Random bytes, truncated and oversized messages, wrong versions, out-of-grid cells, NaN/inf
 values and valid-looking messages with another agent's id: no process crashes, no table changes,

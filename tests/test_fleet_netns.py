@@ -1,4 +1,4 @@
-"""A network-level fault: packets really dropped by the kernel between two namespaces (SPEC §8).
+"""A network-level fault: packets really dropped by the kernel between two namespaces (DESIGN §8).
 
 Router and central live in one network namespace, the agents in another, joined by a veth pair;
 ``iptables -m statistic`` in the agents' namespace drops a share of all packets both ways. TCP

@@ -1,4 +1,4 @@
-"""Wire format and validation of fleet messages (SPEC §8): every bad input is a named rejection."""
+"""Wire format and validation of fleet messages (DESIGN §8): every bad input is named."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Calibration: fiducials -> homography image->ground, height correction (SPEC §7, seed1 eq. 2)."""
+"""Calibration: fiducials -> homography image->ground, height correction (DESIGN §7)."""
 
 from __future__ import annotations
 

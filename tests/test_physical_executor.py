@@ -1,4 +1,4 @@
-"""The physical executor (SPEC §7): real pybullet world, real OpenCV, agents driven through it.
+"""The physical executor (DESIGN §7): real pybullet world, real OpenCV, agents driven through it.
 
 Small mazes (3x4, 0.25 m cells), a 240x180 camera at 10-20 Hz and a fast cruise speed keep the
 file within about a minute on two cores.

@@ -1,4 +1,4 @@
-"""The physical fleet as real processes over real zenoh on loopback (SPEC §7, §8).
+"""The physical fleet as real processes over real zenoh on loopback (DESIGN §7, §8).
 
 ``dynafleet run --executor physical``: router, the pybullet world process (lock-step, robots on
 the maze's starts), central with the physical executor (not given the maze: camera, tracking,
@@ -162,7 +162,7 @@ def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
 
 
 def test_world_and_central_reject_bad_input(tmp_path: Path) -> None:
-    """Bad world messages are counted and dropped (SPEC §8)."""
+    """Bad world messages are counted and dropped (DESIGN §8)."""
     with pytest.raises(m.Rejected, match="out_of_range"):
         m.decode_world_step(m.encode_world_step(1, "step", 99.0, []), 1)
     with pytest.raises(m.Rejected, match="out_of_range"):

@@ -1,4 +1,4 @@
-"""Separation guard: never closer than a robot diameter (SPEC §6-7)."""
+"""Separation guard: never closer than a robot diameter (DESIGN §6-7)."""
 
 from __future__ import annotations
 

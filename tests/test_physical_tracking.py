@@ -1,4 +1,4 @@
-"""Tracking 16 robots by color: accuracy at 320x240 and 640x480, real camera (SPEC §7, §3.3).
+"""Tracking 16 robots by color: accuracy at 320x240 and 640x480, real camera (DESIGN §7, §3.3).
 
 Robots random-walk (teleported each frame by up to 2 cm and 12 degrees, with a full random
 heading every 10 frames) inside their own cells of ``two_robot.maze``; errors against ground truth.

@@ -1,4 +1,4 @@
-"""The pure core imports no middleware, physics, vision, clock or global randomness (STYLE §1)."""
+"""The pure core imports no middleware, physics, vision, clock or global randomness (DESIGN §10)."""
 
 from __future__ import annotations
 

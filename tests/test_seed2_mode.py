@@ -1,4 +1,4 @@
-"""seed2's single-robot mode (SPEC §7, seed2 §3-5): odometry, sonar, offsets, re-homing, report.
+"""seed2's single-robot mode (DESIGN §7, seed2 §3-5): odometry, sonar, offsets, re-homing, report.
 
 Real pybullet (raised obstacle boxes and walls, ray-cast sonar); no camera is rendered, so a
 whole three-trial experiment runs in seconds.

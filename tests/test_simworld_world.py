@@ -1,4 +1,4 @@
-"""simworld: ground frame helpers, world construction, camera, wheels and watchdog (SPEC §7)."""
+"""simworld: ground frame helpers, world construction, camera, wheels and watchdog (DESIGN §7)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Zenoh config builders and the seeded loss-injection link (SPEC §8)."""
+"""Zenoh config builders and the seeded loss-injection link (DESIGN §8)."""
 
 from __future__ import annotations
 

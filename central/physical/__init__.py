@@ -1,4 +1,4 @@
-"""Central's physical layer: calibration, tracking, cell vision, control, radio (SPEC §7, seed1 §3).
+"""Central's physical layer: calibration, tracking, cell vision, control, radio (DESIGN §7).
 
 ``calibration``, ``tracking`` and ``cellvision`` use OpenCV; ``control``, ``radio`` and
 ``separation`` are pure (numpy only, time passed in).

@@ -1,4 +1,4 @@
-"""Camera-to-ground calibration from fiducial discs (SPEC §7, seed1 §3.3 eq. 2, ``m = P M``).
+"""Camera-to-ground calibration from fiducial discs (DESIGN §7, seed1 §3.3 eq. 2, ``m = P M``).
 
 The floor carries K white fiducial discs on a dark surround at surveyed ground points. This module
 finds them in an image, matches them to the surveyed points by their cyclic order around their
@@ -9,7 +9,7 @@ in metres on the ground.
 A robot's top plate is not on the ground plane but ``h`` above it. A ground homography maps its
 image to the point ``g`` where the camera ray meets the floor; the plate itself lies on the same
 ray at height ``h``: ``p = C + (g - C) (hc - h) / hc`` with ``C`` the camera's ground position and
-``hc`` its height (SIM_NOTES). ``C`` and ``hc`` are either given (surveyed) or recovered from the
+``hc`` its height (DESIGN §7). ``C`` and ``hc`` are either given (surveyed) or recovered from the
 homography and the lens intrinsics ``K`` (``H ~ K [r1 r2 t]``).
 """
 

@@ -1,4 +1,4 @@
-"""Central's closed loop: camera, tracking, control and radio around one world (SPEC §7).
+"""Central's closed loop: camera, tracking, control and radio around one world (DESIGN §7).
 
 Per camera period of simulated time: the radio deliveries reach the wheels at their delivery
 times, the world renders, the tracker measures every robot and every controller computes its

@@ -1,4 +1,4 @@
-"""Per-robot position and heading control (SPEC §7, seed1 §3.4).
+"""Per-robot position and heading control (DESIGN §7, seed1 §3.4).
 
 seed1's controller: the target is the center of the requested cell. Outside a radius around it an
 on/off position controller gives a constant common-mode signal (constant cruise speed); a PID
@@ -10,7 +10,7 @@ does not sweep wide arcs through neighbouring cells.
 Pure code: no clock (time is passed in), no I/O. One :class:`HeadingPositionController` per
 robot, built once and then stepped with camera poses.
 
-The stop radius must be at least about ``0.75 x cruise speed x command period`` (SIM_NOTES),
+The stop radius must be at least about ``0.75 x cruise speed x command period`` (DESIGN §7),
 or the robot can jump over the disc between two commands and circle it; see
 :func:`min_stop_radius_m`.
 """

@@ -1,4 +1,4 @@
-"""The physical executor: real steps answered by camera, cell vision, control and radio (SPEC §7).
+"""The physical executor: real steps answered by camera, cell vision, control and radio (DESIGN §7).
 
 This is central's ``--executor physical`` (seed1 §3): it is *not* given the maze. At start it
 calibrates the image->ground homography from the fiducials (seed1 eq. 2), finds the black
@@ -11,7 +11,7 @@ robot by color. Then it executes step requests the way seed1's central computer 
 - the remaining requests of a round (everything submitted since the last :meth:`advance`) are
   arbitrated with :func:`fleet.core.arbitration.arbitrate` against the robots' measured cells and
   the moves still in flight (their target cells are reserved, and the cell being left stays
-  occupied until arrival: ``allow_follow=False``, for physical safety) (SPEC §6);
+  occupied until arrival: ``allow_follow=False``, for physical safety) (DESIGN §6);
 - a granted move drives the robot to the target cell's center with on/off position + PID heading
   control over the radio link (seed1 §3.4); it completes when the controller reports arrival
   inside its stop radius, and the cell reported is the one the camera measures;

@@ -1,4 +1,4 @@
-"""The radio link from central to the robots (SPEC §7, seed1 §3.4).
+"""The radio link from central to the robots (DESIGN §7, seed1 §3.4).
 
 seed1: "The radio-link operates at a rate of 1200 bps via serial-port communication with the
 central computer. At this rate, the central unit reaches a control frequency up to 21.8 Hz with a

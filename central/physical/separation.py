@@ -1,6 +1,6 @@
-"""Separation guard: robots never come closer than one robot diameter (SPEC §6-7).
+"""Separation guard: robots never come closer than one robot diameter (DESIGN §6-7).
 
-Central's arbitration (SPEC §6) keeps robots out of each other's cells, but two robots can still
+Central's arbitration (DESIGN §6) keeps robots out of each other's cells, but two robots can still
 meet between cells, e.g. when one crosses the path of another or when estimates lag. This guard
 sits between the controllers and the radio. For every robot it predicts the closest point of
 approach (CPA) to every other robot over a short horizon, with velocities taken from the wheel

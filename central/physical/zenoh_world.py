@@ -1,4 +1,4 @@
-"""The remote world as a camera + wheel source for :class:`PhysicalExecutor` (SPEC §7, §8).
+"""The remote world as a camera + wheel source for :class:`PhysicalExecutor` (DESIGN §7, §8).
 
 :class:`ZenohWorld` offers the subset of :class:`simworld.world.World` that central's physical
 layer uses (``n_robots``, ``grid_shape``, ``frame``, ``camera``, ``fiducials_ground``,

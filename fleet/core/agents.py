@@ -152,7 +152,7 @@ class AgentBase:
         return [a for a in range(N_ACTIONS)
                 if self.nbr[x, a] >= 0 and self.model[self.nbr[x, a]] != CellState.OCCUPIED]
 
-    # -- cooperation inputs (SPEC §5) -----------------------------------------------------------
+    # -- cooperation inputs (DESIGN §5) -----------------------------------------------------------
     def receive_discovery(self, cell: Cell, kind: DiscoveryKind) -> bool:
         """Record another agent's obstacle or goal; True if it was news."""
         flat = self._checked_flat(cell)
@@ -166,7 +166,7 @@ class AgentBase:
             raise ValueError(f"cell {cell} is outside the {self.rows}x{self.cols} grid")
         return r * self.cols + c
 
-    # -- escape rule (SPEC §6) ------------------------------------------------------------------
+    # -- escape rule (DESIGN §6) ------------------------------------------------------------------
     def _escape_action(self) -> int:
         cand = [a for a in self.executable() if a != self.escape_blocked]
         if self.config.escape == "retreat" and self.escape_last >= 0 and len(cand) > 1:

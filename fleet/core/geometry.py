@@ -1,4 +1,4 @@
-"""Ground frame, cell geometry and the fiducial layout shared by simworld and central (SPEC §2, §7).
+"""Ground frame, cell geometry and the fiducial layout of the world and central (DESIGN §2, §7).
 
 Pure code (numpy only): central imports it without pulling in pybullet.
 

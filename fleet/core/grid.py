@@ -1,4 +1,4 @@
-"""Grid conventions shared by every dynafleet process (SPEC §2).
+"""Grid conventions shared by every dynafleet process (DESIGN §2).
 
 Cells are ``(row, col)`` with row 0 at the top; arrays are indexed ``[row, col]`` and policies
 ``[row, col, action]``. Pure code: no I/O, no clock.
@@ -12,7 +12,7 @@ import numpy as np
 
 
 class Action(IntEnum):
-    """The four moves, in the SPEC's order (the last axis of every policy array)."""
+    """The four moves, in the order of DESIGN §2 (the last axis of every policy array)."""
 
     LEFT = 0
     RIGHT = 1

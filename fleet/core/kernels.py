@@ -21,7 +21,7 @@ UNKNOWN = 0
 FREE = 1
 OCCUPIED = 2
 
-#: Actor updates (SPEC §3 and dynafleet's variant, see fleet.core.learner for the reasoning).
+#: Actor updates (DESIGN §3 and dynafleet's variant, see fleet.core.learner for the reasoning).
 ACTOR_PAPER = 0  # w[x,a] += alpha * delta                       (seed2 §2.3 step 9)
 ACTOR_BOUNDED = 1  # w[x,a] += alpha * delta, then w[x,a] kept in [-w_max, w_max]
 
@@ -63,7 +63,7 @@ def boltzmann_choice(w_row: np.ndarray, nbr_row: np.ndarray, model: np.ndarray,
 @njit(cache=True)
 def td_update(E: np.ndarray, w: np.ndarray, x: int, a: int, y: int, target: int,
               alpha: float, beta: float, gamma: float, actor: int, w_max: float) -> float:
-    """One learning update for ``x --a--> y`` (SPEC §3); returns the TD error ``e' - e``."""
+    """One learning update for ``x --a--> y`` (DESIGN §3); returns the TD error ``e' - e``."""
     r = 1.0 if y == target else 0.0
     e = E[x]
     e2 = r + gamma * E[y]

@@ -23,7 +23,7 @@ OUTWARD, RETURN = 0, 1
 
 
 class BlockReason(IntEnum):
-    """Why central answered ``blocked`` (SPEC §6)."""
+    """Why central answered ``blocked`` (DESIGN §6)."""
 
     SAME_TARGET = 0  # two or more robots asked for the same cell: a deadlock
     SWAP = 1  # two robots face to face asked for each other's cell: a deadlock
@@ -45,7 +45,7 @@ class Discovery:
 
 @dataclass(frozen=True)
 class PolicyValue:
-    """The policy value of a real transition, in the outward frame (see SPEC §5)."""
+    """The policy value of a real transition, in the outward frame (see DESIGN §5)."""
 
     cell: Cell
     action: int
@@ -86,7 +86,7 @@ class LearnerConfig:
     symmetric: bool = True
     """Walk back to the start learning (seed1 §2.2); off: put back on the start after a leg."""
     merge: Merge = "mirrored"
-    """``mirrored``: exchange policy values in the outward frame (SPEC §5); ``literal``: as is."""
+    """``mirrored``: exchange policy values in the outward frame (DESIGN §5); ``literal``: as is."""
     share_free: bool = True
     """Record both cells of a received transition as FREE in the receiver's world model."""
     actor: Actor = "bounded"

@@ -1,4 +1,4 @@
-"""Maze files: parsing, validation, shortest paths and generation (SPEC §2).
+"""Maze files: parsing, validation, shortest paths and generation (DESIGN §2).
 
 Format: one line per row, one character per cell: ``.`` free, ``#`` obstacle, ``G`` the goal,
 ``S`` a start, or a digit ``0``-``9`` for the start of agent k. Blank lines and lines starting with

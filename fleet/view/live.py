@@ -1,4 +1,4 @@
-"""The live view: a read-only web page of a running fleet (issue 5, SPEC §9).
+"""The live view: a read-only web page of a running fleet (issue 5, DESIGN §9).
 
 A :class:`ViewServer` serves, on the standard library's threading HTTP server, one page
 (``page.html``: plain HTML, JavaScript and canvas, no build step, nothing from a CDN) and the

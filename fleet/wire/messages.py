@@ -1,4 +1,4 @@
-"""The fleet's wire format and key expressions, in one module (SPEC §8, §5, §6).
+"""The fleet's wire format and key expressions, in one module (DESIGN §8, §5, §6).
 
 Every message is a frozen dataclass, encoded as a msgpack map with a schema version ``v``, a type
 tag ``t``, a sender id ``s`` and a sequence number ``q``. Every message received from the network
@@ -166,7 +166,7 @@ STEP_STATUSES = ("ok", "stale", "wrong_cell", "unknown_agent", "off_floor")
 
 @dataclass(frozen=True)
 class EStop:
-    """operator -> central: raise (``on``) or release the fleet's emergency stop (SPEC §7)."""
+    """operator -> central: raise (``on``) or release the fleet's emergency stop (DESIGN §7)."""
 
     TAG: ClassVar[str] = "estop"
     sender: int
@@ -194,7 +194,7 @@ class Ack:
 
 @dataclass(frozen=True)
 class DiscoveryMsg:
-    """An obstacle (kind 0) or the goal (kind 1) found by a real step (SPEC §5)."""
+    """An obstacle (kind 0) or the goal (kind 1) found by a real step (DESIGN §5)."""
 
     TAG: ClassVar[str] = "disc"
     sender: int
@@ -205,7 +205,7 @@ class DiscoveryMsg:
 
 @dataclass(frozen=True)
 class ValueMsg:
-    """The policy value ``w[cell, action]`` of a real transition, outward frame (SPEC §5)."""
+    """The policy value ``w[cell, action]`` of a real transition, outward frame (DESIGN §5)."""
 
     TAG: ClassVar[str] = "value"
     sender: int
@@ -417,7 +417,7 @@ def decode(data: bytes | bytearray, expect: type | tuple[type, ...] | None = Non
     return msg
 
 
-# -- the world's wire format (SPEC §7, §8) ------------------------------------------------------
+# -- the world's wire format (DESIGN §7, §8) ------------------------------------------------------
 #
 # The world process and central's :mod:`central.physical.zenoh_world` speak msgpack maps with
 # the same ``v`` / ``t`` / ``q`` header as the fleet's messages, but their own size limits (a
@@ -662,7 +662,7 @@ MAX_VIEW_CAMERA_BYTES = 1 << 20
 
 @dataclass(frozen=True, eq=False)
 class AgentView:
-    """agent -> live view: what the page draws of one agent (SPEC §9).
+    """agent -> live view: what the page draws of one agent (DESIGN §9).
 
     ``model`` is ``uint8 [rows, cols]`` (0 unknown, 1 free, 2 obstacle), ``w`` the policy
     ``float32 [rows, cols, 4]`` (LEFT, RIGHT, UP, DOWN) and ``E`` the evaluation ``float32
@@ -846,12 +846,12 @@ def key_alive_central(fleet: str) -> str:
 
 
 def key_estop(fleet: str) -> str:
-    """The fleet's emergency-stop key (``dynafleet stop``; central's queryable), SPEC §7."""
+    """The fleet's emergency-stop key (``dynafleet stop``; central's queryable), DESIGN §7."""
     return f"{_root(fleet)}/central/estop"
 
 
 def key_world_info(fleet: str) -> str:
-    """Queryable of the world process: robots, grid, camera, fiducials (SPEC §7)."""
+    """Queryable of the world process: robots, grid, camera, fiducials (DESIGN §7)."""
     return f"{_root(fleet)}/world/info"
 
 
@@ -871,7 +871,7 @@ def key_world_wheels(fleet: str) -> str:
 
 
 def key_world_poses(fleet: str) -> str:
-    """Ground-truth poses: debug key, for tests and benchmarks only (SPEC §7)."""
+    """Ground-truth poses: debug key, for tests and benchmarks only (DESIGN §7)."""
     return f"{_root(fleet)}/world/debug/poses"
 
 

@@ -1,4 +1,4 @@
-"""Zenoh configuration builders and per-channel loss injection (SPEC §1, §8; ZENOH_NOTES).
+"""Zenoh configuration builders and per-channel loss injection (DESIGN §1, §8, §10).
 
 * :func:`router_config` — an embedded router (a Python session in ``mode: router``) listening on
   ``tcp/127.0.0.1:PORT``; :func:`client_config` — a client that waits for its router
@@ -183,7 +183,7 @@ def loss_rng(seed: int, run: int, agent: int, channel: int) -> np.random.Generat
 
 
 class LossyLink:
-    """Wraps a ``put(bytes)`` with seeded loss, delay and duplication (SPEC §8)."""
+    """Wraps a ``put(bytes)`` with seeded loss, delay and duplication (DESIGN §8)."""
 
     def __init__(self, put: Callable[[bytes], None], spec: LossSpec,
                  rng: np.random.Generator) -> None:

@@ -35,7 +35,7 @@ def _maze() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     queue = deque([GOAL])
     while queue:
         r, c = queue.popleft()
-        for dr, dc in plots._DELTAS:
+        for dr, dc in plots.DELTAS:
             y = (r + dr, c + dc)
             if 0 <= y[0] < rows and 0 <= y[1] < cols and model[y] != 2 and dist[y] < 0:
                 dist[y] = dist[r, c] + 1
@@ -44,7 +44,7 @@ def _maze() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     w = np.zeros((rows, cols, 4))
     for r in range(rows):
         for c in range(cols):
-            for a, (dr, dc) in enumerate(plots._DELTAS):
+            for a, (dr, dc) in enumerate(plots.DELTAS):
                 y = (r + dr, c + dc)
                 if (dist[r, c] > 0 and 0 <= y[0] < rows and 0 <= y[1] < cols
                         and dist[y] == dist[r, c] - 1):
@@ -117,7 +117,7 @@ def test_action_probabilities_respect_obstacles_and_edges() -> None:
 
 def test_plot_policy(tmp_path: Path) -> None:
     E, w, model = _maze()
-    fig = plots._build_policy(E, w, model, GOAL, START, "converged")
+    fig = plots.policy_figure(E, w, model, GOAL, START, "converged")
     assert len(fig.axes) == 1
     # one arrow per non-obstacle cell except the goal's tie (two equally likely actions)
     n_cells = int((model != plots.OBSTACLE).sum())
@@ -135,32 +135,32 @@ def test_policy_arrow_modes() -> None:
     zeros = np.zeros((3, 4, 4))
     E = np.zeros((3, 4))
     # Boltzmann mode draws every tied action of a fresh policy; seed1's "positive" mode none.
-    assert _arrows(plots._build_policy(E, zeros, model, None, None))[0] > 12
-    assert _arrows(plots._build_policy(E, zeros, model, None, None, arrow_mode="positive")) == [0]
+    assert _arrows(plots.policy_figure(E, zeros, model, None, None))[0] > 12
+    assert _arrows(plots.policy_figure(E, zeros, model, None, None, arrow_mode="positive")) == [0]
     with pytest.raises(ValueError, match="arrow_mode"):
-        plots._build_policy(E, zeros, model, None, None, arrow_mode="bogus")
+        plots.policy_figure(E, zeros, model, None, None, arrow_mode="bogus")
     with pytest.raises(ValueError, match="w must be"):
-        plots._build_policy(E, zeros[:, :3], model, None, None)
+        plots.policy_figure(E, zeros[:, :3], model, None, None)
 
 
 def test_plot_policy_pair(tmp_path: Path) -> None:
     E, w, model = _maze()
     after = transform_policy(w, model == plots.OBSTACLE)
     panels = [("before", E, w, model), ("after", E, after, model)]
-    fig = plots._build_policy_pair(panels, GOAL, START, "seed1 Fig. 1")
+    fig = plots.policy_pair_figure(panels, GOAL, START, "seed1 Fig. 1")
     assert len(fig.axes) == 2
     assert all(n > 0 for n in _arrows(fig))
     paths = plots.plot_policy_pair(panels, GOAL, START, tmp_path / "pair", "seed1 Fig. 1",
                                    dpi=DPI)
     assert paths == [tmp_path / "pair.png"]
     _check_png(paths[0], _expected_px(fig))
-    three = plots._build_policy_pair(panels + [("again", E, w, model)], GOAL, START)
+    three = plots.policy_pair_figure(panels + [("again", E, w, model)], GOAL, START)
     assert len(three.axes) == 3
 
 
 def test_plot_steps_per_trial(tmp_path: Path) -> None:
     summary = _summary()
-    fig = plots._build_steps_per_trial(summary)
+    fig = plots.steps_per_trial_figure(summary)
     assert len(fig.axes) == 2
     steps_ax, dl_ax = fig.axes
     legend = steps_ax.get_legend()
@@ -176,25 +176,25 @@ def test_plot_steps_per_trial(tmp_path: Path) -> None:
     wide = {"configurations": [{"label": "wide", "trials": wide_trials}]}
     for t, m in zip(wide_trials, (5000, 500, 50, 20, None), strict=True):
         t.update(mean=m, median=m, ci95=[None, None] if m is None else [0.5 * m, 1.5 * m])
-    assert plots._build_steps_per_trial(wide).axes[0].get_yscale() == "log"
+    assert plots.steps_per_trial_figure(wide).axes[0].get_yscale() == "log"
     with pytest.raises(ValueError):
-        plots._build_steps_per_trial({"configurations": []})
+        plots.steps_per_trial_figure({"configurations": []})
 
 
 def test_plot_sweep(tmp_path: Path) -> None:
     summary = _sweep_summary()
-    loss_fig = plots._build_sweep(summary, "loss")
+    loss_fig = plots.sweep_figure(summary, "loss")
     assert len(loss_fig.axes) == 1
     # 3 planning groups x (trial 1, last trial)
     legend = loss_fig.axes[0].get_legend()
     assert legend is not None and len(legend.get_texts()) == 6
-    plan_fig = plots._build_sweep(summary, "planning")
+    plan_fig = plots.sweep_figure(summary, "planning")
     assert len(plan_fig.axes[0].get_lines()) == 9  # one curve per configuration
     for key, fig in (("loss", loss_fig), ("planning", plan_fig)):
         paths = plots.plot_sweep(summary, key, tmp_path / f"sweep_{key}", dpi=DPI)
         _check_png(paths[0], _expected_px(fig))
     with pytest.raises(ValueError, match="params"):
-        plots._build_sweep(summary, "nothing")
+        plots.sweep_figure(summary, "nothing")
 
 
 def test_plot_camera_overlay(tmp_path: Path) -> None:
@@ -205,7 +205,7 @@ def test_plot_camera_overlay(tmp_path: Path) -> None:
     lines = [((20 + 40 * i, 20), (20 + 40 * i, 200)) for i in range(8)]
     lines += [((20, 20 + 45 * j), (300, 20 + 45 * j)) for j in range(5)]
     poses = np.array([[60.0, 60.0, 0.5], [200.0, 150.0, np.pi]])
-    fig = plots._build_camera_overlay(img, lines, poses, ["blue", "red"], dpi=DPI)
+    fig = plots.camera_overlay_figure(img, lines, poses, ["blue", "red"], dpi=DPI)
     assert len(fig.axes) == 1
     paths = plots.plot_camera_overlay(img, lines, poses, ["blue", "red"], tmp_path / "cam",
                                       dpi=DPI)
@@ -214,7 +214,7 @@ def test_plot_camera_overlay(tmp_path: Path) -> None:
     # the grid lines are drawn in yellow over the green floor
     assert (out[19:22, 100:280, 0].max(axis=0) > 0.6).mean() > 0.9
     with pytest.raises(ValueError, match="labels"):
-        plots._build_camera_overlay(img, lines, poses, ["only one"])
+        plots.camera_overlay_figure(img, lines, poses, ["only one"])
 
 
 def _write_run(run: Path) -> None:

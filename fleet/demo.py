@@ -13,16 +13,45 @@ ones on the grid, many seeded runs, seed2's per-trial report and the figures.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 from fleet import options as cliutil
 from fleet.experiment import run_experiment, spec_from_args
 
 ROOT = Path(__file__).resolve().parents[1]
-MAZE = ROOT / "mazes" / "two_robot.maze"
 
 
-def _trial_table(summary: dict[str, object]) -> str:
+@dataclass(frozen=True)
+class DemoConfig:
+    """``dynafleet demo``: the main job and what can be changed of it."""
+
+    out: Path = Path("runs/demo")
+    """Output directory."""
+    in_process: bool = False
+    """seed1's comparison in one process instead (1 vs 2 agents, many runs)."""
+    runs: int = 50
+    """--in-process: seeded runs per configuration."""
+    seed: int = 1
+    """Seed of the agents' generators."""
+    maze: Path = ROOT / "mazes" / "two_robot.maze"
+    """Maze with two starts."""
+    trials: int = 10
+    """Physical: legs per agent (10: 5 trials out and back)."""
+    view: str | None = None
+    """Physical: serve the live web view on HOST:PORT, e.g. 127.0.0.1:8080."""
+    quiet: bool = False
+    """No progress."""
+    json: bool = False
+    """Physical: progress and results as JSON lines on stdout."""
+
+    def __post_init__(self) -> None:
+        if self.runs < 1 or self.trials < 1:
+            raise ValueError(f"runs and trials must be at least 1, got {self.runs}, "
+                             f"{self.trials}")
+
+
+def trial_table(summary: dict[str, object]) -> str:
     """Steps per trial (the mean over the agents of the trial's two legs) and deadlocks."""
     lines = ["trial  mean steps per leg  deadlocks"]
     trials = summary.get("trials")
@@ -33,18 +62,18 @@ def _trial_table(summary: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
-def physical(out: Path, quiet: bool, view: str | None, seed: int, maze: Path = MAZE,
-             legs: int = 10, json_lines: bool = False) -> int:
+def physical(c: DemoConfig) -> int:
     from fleet import plots, runner
 
-    args = ["--maze", str(maze), "--agents", "2", "--trials", str(legs), "--executor", "physical",
-            "--seed", str(seed), "--out", str(out), "--fleet", "demo"]
-    if quiet:
+    out = c.out
+    args = ["--maze", str(c.maze), "--agents", "2", "--trials", str(c.trials), "--executor",
+            "physical", "--seed", str(c.seed), "--out", str(out), "--fleet", "demo"]
+    if c.quiet:
         args.append("--quiet")
-    elif json_lines:
+    elif c.json:
         args.append("--json")
-    if view is not None:
-        args += ["--view", view]
+    if c.view is not None:
+        args += ["--view", c.view]
     rc = runner.cli_main(args)
     summary_path = out / "summary.json"
     if not summary_path.exists():
@@ -54,12 +83,12 @@ def physical(out: Path, quiet: bool, view: str | None, seed: int, maze: Path = M
     camera = out / "camera"
     results = [str(out / n) for n in ("legs.csv", "summary.json")]
     figures = [str(p) for p in written]
-    if json_lines:  # machine-readable to the end
+    if c.json:  # machine-readable to the end
         print(json.dumps({"event": "results", "trials": summary.get("trials"),
                           "results": results, "figures": figures,
                           "camera": str(camera) if camera.exists() else None}), flush=True)
         return rc
-    print(_trial_table(summary))
+    print(trial_table(summary))
     print("results: " + ", ".join(results))
     print("figures: " + ", ".join(figures))
     if camera.exists():
@@ -69,31 +98,19 @@ def physical(out: Path, quiet: bool, view: str | None, seed: int, maze: Path = M
 
 def cli_main(argv: list[str]) -> int:
     p = cliutil.Parser(prog="dynafleet demo", description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="runs/demo", help="output directory (default runs/demo)")
-    p.add_argument("--in-process", action="store_true",
-                   help="seed1's comparison in one process instead (1 vs 2 agents, many runs)")
-    p.add_argument("--runs", type=cliutil.positive_int, default=50,
-                   help="--in-process: seeded runs per configuration")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--maze", default=str(MAZE), help="physical: maze with two starts "
-                   "(default mazes/two_robot.maze)")
-    p.add_argument("--trials", type=cliutil.positive_int, default=10,
-                   help="physical: legs per agent (default 10: 5 trials out and back)")
-    p.add_argument("--view", default=None, metavar="HOST:PORT",
-                   help="physical: serve the live web view, e.g. 127.0.0.1:8080")
-    out = p.add_mutually_exclusive_group()
-    out.add_argument("--quiet", action="store_true", help="no progress")
-    out.add_argument("--json", action="store_true",
-                     help="physical: progress and results as JSON lines on stdout")
-    a = p.parse_args(argv)
-    if not a.in_process:
-        return physical(Path(a.out), a.quiet, a.view, a.seed, Path(a.maze), a.trials, a.json)
-    args = ["--maze", str(MAZE), "--agents", "1,2", "--trials", "10", "--runs", str(a.runs),
-            "--out", a.out, "--seed", str(a.seed)]
-    if a.quiet:
+    names = [n for n in DemoConfig.__dataclass_fields__ if n not in ("quiet", "json")]
+    cliutil.add_config_options(p, DemoConfig, names, prefix="d.")
+    cliutil.add_config_options(p.add_mutually_exclusive_group(), DemoConfig, ["quiet", "json"],
+                               prefix="d.")
+    c = cliutil.config_from(DemoConfig, cliutil.given(p.parse_args(argv), "d."))
+    if not c.in_process:
+        return physical(c)
+    args = ["--maze", str(DemoConfig.maze), "--agents", "1,2", "--trials", "10", "--runs",
+            str(c.runs), "--out", str(c.out), "--seed", str(c.seed)]
+    if c.quiet:
         args.append("--quiet")
     summary = run_experiment(spec_from_args(args))
     first = {c["label"]: c["trials"][0]["mean"] for c in summary["configurations"]}
     print("first trial, mean steps: " + ", ".join(f"{k}: {v:.1f}" for k, v in first.items()))
-    print(f"figures: {a.out}/steps_per_trial.png, {a.out}/policy_agent0.png")
+    print(f"figures: {c.out}/steps_per_trial.png, {c.out}/policy_agent0.png")
     return 0

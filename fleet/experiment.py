@@ -10,6 +10,7 @@ seed2's per-trial report of run 0 on the terminal.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import json
 import multiprocessing as mp
@@ -19,15 +20,16 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 
 from fleet import options as cliutil
 from fleet.core.driver import DriveLimits
-from fleet.core.learner import PRESETS, LearnerConfig, LegStats
+from fleet.core.learner import LearnerConfig, LegStats, Merge
 from fleet.core.maze import Maze, load_maze, render_maze, shortest_path_length
 from fleet.core.sim import run_fleet
+from fleet.options import UsageError
 from fleet.results import (
     leg_rows,
     shortest_found_by,
@@ -51,6 +53,34 @@ class Configuration:
 
 
 @dataclass(frozen=True)
+class ExperimentOptions:
+    """The command line of ``dynafleet experiment`` (besides the learner's preset and changes)."""
+
+    maze: str
+    """Maze file (see mazes/)."""
+    agents: str = "1"
+    """Comma list of fleet sizes, e.g. 1,2,4."""
+    trials: int = 10
+    """Legs per agent (with symmetric learning: out and back count one each)."""
+    runs: int = 20
+    """Independent seeded runs of every configuration."""
+    loss: str = "0"
+    """Drop probability per message on the cooperation channel; a comma list sweeps it."""
+    seed: int = 0
+    """Seed of every run's generators (run r of a configuration uses (seed, r))."""
+    max_decisions_per_leg: int = DriveLimits.max_decisions_per_leg
+    """Per-leg budget; legs that exceed it are reported unfinished."""
+    jobs: int | None = None
+    """Worker processes (default: one per core)."""
+    out: Path = Path("runs/experiment")
+    """Output directory."""
+    report: Literal["first", "all", "none"] = "first"
+    """seed2's per-trial report of run 0 (first configuration, all, none)."""
+    figures: bool = True
+    """Draw steps_per_trial.png and policy_agent0.png."""
+
+
+@dataclass(frozen=True)
 class ExperimentSpec:
     """Everything one ``dynafleet experiment`` needs (the parsed command line)."""
 
@@ -62,9 +92,9 @@ class ExperimentSpec:
     max_decisions_per_leg: int
     out: Path
     jobs: int
-    report: str = "first"
-    progress: str = "bar"
-    figures: bool = True
+    report: str
+    progress: str
+    figures: bool
 
 
 def _task(args: tuple[str, Configuration, int, int, int, int, bool]) -> dict[str, Any]:
@@ -144,7 +174,6 @@ def run_experiment(spec: ExperimentSpec) -> dict[str, Any]:
     maze = load_maze(spec.maze_path)
     for conf in spec.configurations:
         if conf.agents > len(maze.starts):
-            from fleet.options import UsageError
             raise UsageError(f"maze {spec.maze_path} has {len(maze.starts)} starts; "
                              f"cannot run {conf.agents} agents")
     spec.out.mkdir(parents=True, exist_ok=True)
@@ -247,43 +276,13 @@ def _figures(spec: ExperimentSpec, summary: dict[str, Any],
                       title=f"{spec.configurations[0].label}: agent 0 after run 0")
 
 
+EXPERIMENT_FLAGS = {"max_decisions_per_leg": "--max-decisions"}
+
+
 def build_parser() -> cliutil.Parser:
     p = cliutil.Parser(prog="dynafleet experiment", description=__doc__.splitlines()[0])
-    p.add_argument("--maze", required=True, help="maze file (see mazes/)")
-    p.add_argument("--agents", type=cliutil.int_list, default=[1],
-                   help="comma list of fleet sizes, e.g. 1,2,4")
-    p.add_argument("--trials", type=cliutil.positive_int, default=10,
-                   help="legs per agent (with symmetric learning: out and back count one each)")
-    p.add_argument("--runs", type=cliutil.positive_int, default=20, help="independent runs")
-    p.add_argument("--preset", choices=sorted(PRESETS), default="default",
-                   help="paper: the algorithm as the papers write it; default: dynafleet's")
-    p.add_argument("--learner", choices=["dyna-ac", "dyna-q"], default=None)
-    p.add_argument("--planning", type=str, default=None,
-                   help="hypothetical steps per real step; a comma list sweeps it")
-    p.add_argument("--alpha", type=cliutil.positive_float, default=None)
-    p.add_argument("--beta", type=cliutil.positive_float, default=None)
-    p.add_argument("--gamma", type=float, default=None)
-    p.add_argument("--w-max", type=cliutil.positive_float, default=None,
-                   help="policy value bound of the bounded actor")
-    p.add_argument("--actor", choices=["paper", "bounded"], default=None)
-    p.add_argument("--escape", choices=["paper", "retreat"], default=None)
-    p.add_argument("--merge", type=str, default=None,
-                   help="mirrored|literal, or a comma list of both to compare")
-    p.add_argument("--share-free", choices=["on", "off"], default=None,
-                   help="record a received transition's cells as FREE")
-    p.add_argument("--no-symmetric", action="store_true",
-                   help="put the agent back on its start after each outward leg (seed2)")
-    p.add_argument("--loss", type=str, default="0",
-                   help="drop probability per message on the cooperation channel; a comma list "
-                        "sweeps it")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-decisions", type=cliutil.positive_int, default=100_000,
-                   help="per-leg budget; legs that exceed it are reported unfinished")
-    p.add_argument("--jobs", type=cliutil.positive_int, default=os.cpu_count() or 1)
-    p.add_argument("--out", default="runs/experiment", help="output directory")
-    p.add_argument("--report", choices=["first", "all", "none"], default="first",
-                   help="seed2's per-trial report of run 0 (first configuration, all, none)")
-    p.add_argument("--no-figures", action="store_true")
+    cliutil.add_config_options(p, ExperimentOptions, flags=EXPERIMENT_FLAGS, prefix="x.")
+    cliutil.add_learner_options(p, lists=("planning", "merge"))
     g = p.add_mutually_exclusive_group()
     g.add_argument("--quiet", action="store_true",
                    help="no progress, report or table: only where the results went")
@@ -291,47 +290,49 @@ def build_parser() -> cliutil.Parser:
     return p
 
 
-def spec_from_args(argv: Sequence[str]) -> ExperimentSpec:
-    from fleet.options import UsageError
+def _list(text: str, parse: Any, what: str) -> list[Any]:
+    try:
+        return [parse(t.strip()) for t in str(text).split(",") if t.strip()]
+    except (ValueError, argparse.ArgumentTypeError) as exc:
+        raise UsageError(f"argument --{what}: {exc}") from None
 
+
+def spec_from_args(argv: Sequence[str]) -> ExperimentSpec:
     a = build_parser().parse_args(list(argv))
-    base = PRESETS[a.preset]
-    changes: dict[str, Any] = {}
-    for name in ("learner", "alpha", "beta", "gamma", "w_max", "actor", "escape"):
-        v = getattr(a, name)
-        if v is not None:
-            changes[name] = v
-    if a.share_free is not None:
-        changes["share_free"] = a.share_free == "on"
-    if a.no_symmetric:
-        changes["symmetric"] = False
-    try:
-        base = base.with_(**changes)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    try:
-        losses = cliutil.float_list(a.loss)
-        plannings = ([base.planning] if a.planning is None
-                     else [cliutil.non_negative_int(t) for t in a.planning.split(",")])
-    except Exception as exc:  # argparse.ArgumentTypeError carries the one-line reason
-        raise UsageError(f"argument --loss/--planning: {exc}") from None
-    if any(not 0.0 <= x <= 1.0 for x in losses):
-        raise UsageError(f"argument --loss: every value must be in [0, 1], got {a.loss}")
-    merges = [base.merge] if a.merge is None else [m.strip() for m in a.merge.split(",")]
-    for m in merges:
-        if m not in ("mirrored", "literal"):
-            raise UsageError(f"argument --merge: expected mirrored or literal, got {m!r}")
-    axes = {"agents": a.agents, "loss": losses, "planning": plannings, "merge": merges}
+    values = cliutil.given(a, "x.")
+    if "maze" not in values:
+        raise UsageError("the following arguments are required: --maze")
+    o = cliutil.config_from(ExperimentOptions, values)
+    changes = cliutil.learner_changes(a)
+    plannings = changes.pop("planning", None)
+    merges = changes.pop("merge", None)
+    base = cliutil.learner_from(a.preset, changes)
+    agents = _list(o.agents, cliutil.positive_int, "agents")
+    losses = _list(o.loss, float, "loss")
+    if not agents:
+        raise UsageError(f"argument --agents: need whole numbers >= 1, got {o.agents!r}")
+    if not losses or any(not 0.0 <= x <= 1.0 for x in losses):
+        raise UsageError(f"argument --loss: every value must be in [0, 1], got {o.loss}")
+    plannings = ([base.planning] if plannings is None
+                 else _list(plannings, cliutil.non_negative_int, "planning"))
+    merges = [base.merge] if merges is None else _list(merges, str, "merge")
+    for mg in merges:
+        if mg not in get_args(Merge):
+            raise UsageError(f"argument --merge: expected mirrored or literal, got {mg!r}")
+    axes = {"agents": agents, "loss": losses, "planning": plannings, "merge": merges}
     swept = [k for k, v in axes.items() if len(v) > 1]
     confs = []
-    for agents, loss, planning, merge in itertools.product(*axes.values()):
-        cfg = base.with_(planning=planning, merge=merge)
-        values = {"agents": agents, "loss": loss, "planning": planning, "merge": merge}
-        label = ",".join(f"{k}={values[k]}" for k in (swept or ["agents"]))
-        confs.append(Configuration(label, agents, loss, cfg))
+    for n, loss, planning, merge in itertools.product(*axes.values()):
+        cfg = cliutil.learner_from(a.preset, {**changes, "planning": planning, "merge": merge})
+        values_ = {"agents": n, "loss": loss, "planning": planning, "merge": merge}
+        label = ",".join(f"{k}={values_[k]}" for k in (swept or ["agents"]))
+        confs.append(Configuration(label, n, loss, cfg))
     progress = "none" if a.quiet else "json" if a.json else "bar"
-    return ExperimentSpec(a.maze, tuple(confs), a.trials, a.runs, a.seed, a.max_decisions,
-                          Path(a.out), a.jobs, a.report, progress, not a.no_figures)
+    if o.trials < 1 or o.runs < 1 or o.max_decisions_per_leg < 1 or (o.jobs or 1) < 1:
+        raise UsageError("--trials, --runs, --max-decisions and --jobs must be at least 1")
+    return ExperimentSpec(o.maze, tuple(confs), o.trials, o.runs, o.seed,
+                          o.max_decisions_per_leg, o.out, o.jobs or os.cpu_count() or 1,
+                          o.report, progress, o.figures)
 
 
 def cli_main(argv: list[str]) -> int:

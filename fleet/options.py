@@ -118,7 +118,7 @@ def field_docs(cls: type) -> dict[str, str]:
             if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
                     and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
                     and isinstance(nxt.value.value, str)):
-                docs[node.target.id] = " ".join(nxt.value.value.split())
+                docs[node.target.id] = " ".join(nxt.value.value.replace("``", "").split())
     return docs
 
 
@@ -183,6 +183,8 @@ def add_config_options(parser: Any, cls: type, names: Sequence[str] | None = Non
             if default is True and f.name not in flags:
                 flag = "--no-" + f.name.replace("_", "-")
             kw["action"] = "store_false" if default is True else "store_true"
+            if default is True:
+                doc = f"{doc.rstrip('.')} (on unless this is given)"
             parser.add_argument(flag, help=doc, **kw)
             continue
         if typing.get_origin(hint) is typing.Literal:
@@ -196,11 +198,22 @@ def add_config_options(parser: Any, cls: type, names: Sequence[str] | None = Non
             kw["type"] = _number(hint, hint.__name__)
         elif hint is Path:
             kw["type"] = Path
-            kw["metavar"] = "PATH"
+        if "choices" not in kw:
+            kw.setdefault("metavar", f.name.upper())
         if default is not dataclasses.MISSING and default is not None and f.name not in required:
             shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
-            doc = f"{doc} (default: {shown})" if doc else f"default: {shown}"
+            if isinstance(shown, Path):
+                shown = _relative(shown)
+            doc = f"{doc.rstrip('.')} (default: {shown})" if doc else f"default: {shown}"
         parser.add_argument(flag, help=doc, **kw)
+
+
+def _relative(p: Path) -> str:
+    """A default path as a user reads it: relative to the working directory when inside it."""
+    try:
+        return str(p.relative_to(Path.cwd()))
+    except ValueError:
+        return str(p)
 
 
 def given(ns: argparse.Namespace, prefix: str = "") -> dict[str, Any]:

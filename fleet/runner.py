@@ -604,6 +604,7 @@ def main(config: RunConfig) -> int:
 
 
 RUN_FLAGS = {"delay_s": "--delay", "timeout_s": "--timeout", "progress": "--quiet",
+             "max_decisions_per_leg": "--max-decisions",
              "json_progress": "--json", "grace_s": "--grace", "lease_ms": "--lease-ms",
              "step_timeout_s": "--step-timeout", "share_free": "--share-free"}
 

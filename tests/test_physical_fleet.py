@@ -210,7 +210,7 @@ def test_demo_runs_the_physical_fleet(tmp_path: Path) -> None:
     """``dynafleet demo`` (what ``make demo`` runs), on a small maze and 2 legs, with JSON lines:
     the physical fleet of 2 agents with progress, then results, figures, camera frames and the
     animation."""
-    from fleet.demo import _trial_table
+    from fleet.demo import trial_table
 
     maze = tmp_path / "two.maze"
     maze.write_text(TWO)
@@ -237,7 +237,7 @@ def test_demo_runs_the_physical_fleet(tmp_path: Path) -> None:
         assert (out / "tables" / f"fleet-default-loss0_agent{k}.npz").exists()
     assert (out / "camera" / "run.gif").stat().st_size > 1000
     assert list((out / "camera").glob("frame_*.png"))
-    table = _trial_table(summary).splitlines()  # what the terminal shows without --json
+    table = trial_table(summary).splitlines()  # what the terminal shows without --json
     assert table[0].startswith("trial") and table[1].split()[0] == "1"
 
 

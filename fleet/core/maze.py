@@ -214,7 +214,7 @@ def generate_maze(rows: int, cols: int, density: float, agents: int,
     if rows < 1 or cols < 1 or rows > MAX_SIDE or cols > MAX_SIDE:
         raise MazeError(f"rows and cols must be in 1..{MAX_SIDE}, got {rows}x{cols}")
     if not 0.0 <= density < 1.0:
-        raise MazeError(f"density must be in [0, 1), got {density}")
+        raise MazeError(f"density must be a probability in [0, 1), got {density}")
     if not 1 <= agents <= MAX_GENERATED_AGENTS:
         raise MazeError(f"agents must be in 1..{MAX_GENERATED_AGENTS}, got {agents}")
     if agents + 1 > rows * cols:

@@ -11,6 +11,7 @@ import math
 import re
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -191,20 +192,29 @@ def make_figures(run_dir: str | Path, out_dir: str | Path | None = None,
     return written
 
 
+@dataclass(frozen=True)
+class PlotOptions:
+    """``dynafleet plot DIR``'s options."""
+
+    formats: str = "png"
+    """Comma-separated figure formats: png, svg, pdf."""
+    out: Path | None = None
+    """Where to write the figures (default: DIR/figures)."""
+    dpi: int = DEFAULT_DPI
+    """Raster resolution, dots per inch."""
+
+
 def cli_main(argv: list[str]) -> int:
     """``dynafleet plot DIR [--formats png,svg] [--out FIGDIR]``: figures from recorded results."""
-    from fleet.options import Parser, UsageError
+    from fleet.options import Parser, UsageError, add_config_options, config_from, given
 
     parser = Parser(prog="dynafleet plot",
                     description="Make the paper-style figures from a results directory "
                                 "(DIR/summary.json and DIR/tables/*.npz).")
     parser.add_argument("dir", metavar="DIR", help="results directory")
-    parser.add_argument("--formats", default="png",
-                        help="comma-separated figure formats: png, svg, pdf (default png)")
-    parser.add_argument("--out", metavar="FIGDIR", default=None,
-                        help="where to write the figures (default DIR/figures)")
-    parser.add_argument("--dpi", type=int, default=DEFAULT_DPI, help="raster resolution")
-    args = parser.parse_args(argv)
+    add_config_options(parser, PlotOptions, prefix="p.")
+    ns = parser.parse_args(argv)
+    args = config_from(PlotOptions, given(ns, "p."))
     formats = [f.strip().lower().lstrip(".") for f in args.formats.split(",") if f.strip()]
     bad = [f for f in formats if f not in SUPPORTED_FORMATS]
     if not formats or bad:
@@ -212,9 +222,9 @@ def cli_main(argv: list[str]) -> int:
                          f"{','.join(SUPPORTED_FORMATS)}, got {args.formats!r}")
     if args.dpi < 10:
         raise UsageError(f"--dpi: must be at least 10, got {args.dpi}")
-    written = make_figures(args.dir, args.out, formats, args.dpi)
+    written = make_figures(ns.dir, args.out, formats, args.dpi)
     for p in written:
         print(p)
     if not written:
-        print(f"dynafleet plot: nothing to plot in {args.dir}", file=sys.stderr)
+        print(f"dynafleet plot: nothing to plot in {ns.dir}", file=sys.stderr)
     return 0

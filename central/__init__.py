@@ -1,1 +1,3 @@
-"""dynafleet central: arbitration, step service, tracking, cell vision and control (DESIGN §6-7)."""
+"""dynafleet central: the step service, arbitration, liveliness, and the physical executor
+(camera, tracking, cell vision, control, radio) (DESIGN §6, §7, §10). It never imports a
+simulator: it drives any world through :mod:`central.physical.world_port`."""

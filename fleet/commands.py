@@ -136,7 +136,8 @@ AGENT_FLAGS = {"agent_id": "--id", "step_timeout_s": "--step-timeout"}
 
 
 def agent_cli(argv: list[str]) -> int:
-    from fleet.agent.main import AgentConfig, main
+    from fleet.agent.config import AgentConfig
+    from fleet.agent.main import main
 
     p = _parser("dynafleet agent", "One robot agent process.")
     own = [n for n in _names(AgentConfig) if n not in ("net", "learner", "coop_loss", "limits")]

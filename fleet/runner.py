@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import IO, Any, Literal
 
 from central.main import CentralConfig
-from fleet.agent.main import AgentConfig
+from fleet.agent.config import AgentConfig
 from fleet.core.driver import DriveLimits
 from fleet.core.learner import PRESETS, LearnerConfig, LegStats, Preset
 from fleet.core.maze import MazeError, load_maze, shortest_path_length

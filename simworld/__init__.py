@@ -1,1 +1,2 @@
-"""dynafleet simworld: the pybullet world with its overhead camera (DESIGN §7)."""
+"""dynafleet simworld: the pybullet world with its overhead camera, and its process (DESIGN §7).
+It never imports central: the closed loop of camera, tracking and control is central's."""

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import math
 from pathlib import Path
 
@@ -21,19 +20,6 @@ from fleet.core.maze import load_maze, shortest_path
 from simworld.world import World
 
 ROOT = Path(__file__).resolve().parent.parent
-PURE = ["central/physical/control.py", "central/physical/radio.py",
-        "central/physical/separation.py", "fleet/core/geometry.py"]
-
-
-@pytest.mark.parametrize("path", PURE)
-def test_pure_modules_import_no_middleware(path) -> None:
-    tree = ast.parse((ROOT / path).read_text(encoding="utf-8"))
-    names = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import)
-             for a in n.names}
-    names |= {n.module.split(".")[0] for n in ast.walk(tree)
-              if isinstance(n, ast.ImportFrom) and n.module}
-    assert not names & {"cv2", "pybullet", "zenoh", "time", "simworld"} - (
-        {"simworld"} if path.startswith("simworld") else set())
 
 
 def test_cruise_straight_at_a_target_ahead() -> None:

@@ -54,7 +54,8 @@ def _crossing(guard_margin_m: float | None, ground_truth: bool) -> tuple[bool, f
     maze = Maze(np.zeros((5, 5), dtype=bool), (4, 4), ((2, 0), (0, 2)))
     with World(maze, 2, image_size=(320, 240), yaw0_rad=0.0) as w:
         w.set_pose(1, *w.frame.cell_center((0, 2)), -np.pi / 2)
-        loop = ClosedLoop(w, guard_margin_m=guard_margin_m, use_ground_truth=ground_truth)
+        loop = ClosedLoop(w, camera_rate_hz=30.0, guard_margin_m=guard_margin_m,
+                          use_ground_truth=ground_truth)
         loop.set_target_cell(0, (2, 4))
         loop.set_target_cell(1, (4, 2))
         done = loop.run_until_arrived([0, 1], timeout_s=20.0)

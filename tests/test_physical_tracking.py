@@ -16,14 +16,14 @@ import numpy as np
 import pytest
 
 from central.physical.calibration import calibrate
-from central.physical.tracking import (
-    Tracker,
+from central.physical.marker_fit import (
     cue_area,
     fit_markers,
     marker_parts,
     plate_centroid_offset,
     plate_coverage_gradient,
 )
+from central.physical.tracking import Tracker
 from fleet.core.geometry import wrap_angle
 from fleet.core.maze import load_maze
 from fleet.core.robot import CUE_HALF_WIDTH_M, PLATE_HEIGHT_M, ROBOT_RADIUS_M, robot_hue_deg

@@ -60,7 +60,7 @@ class LoopStats:
 class ClosedLoop:
     """Drive the robots of a world to cell centers through camera, tracker and radio."""
 
-    def __init__(self, world: WorldPort, camera_rate_hz: float = 30.0, ideal_link: bool = False,
+    def __init__(self, world: WorldPort, *, camera_rate_hz: float, ideal_link: bool = False,
                  loss_probability: float = 0.0, controller: ControllerConfig | None = None,
                  guard_margin_m: float | None = 0.04, seed: int = 0,
                  use_ground_truth: bool = False, halt_lost: bool = False) -> None:

@@ -118,7 +118,7 @@ class PhysicalExecutor:
     def __init__(self, source: WorldPort, n_robots: int, cell_size_m: float, *,
                  grid_shape: tuple[int, int] | None = None,
                  rank: Mapping[int, int] | None = None, link: str = "radio",
-                 camera_rate_hz: float = 10.0, loss_probability: float = 0.0,
+                 camera_rate_hz: float, loss_probability: float = 0.0,
                  controller: ControllerConfig | None = None,
                  guard_margin_m: float | None = 0.04, lost_limit_frames: int = 5,
                  move_timeout_s: float = 30.0, vision: CellVisionConfig | None = None,

@@ -9,8 +9,8 @@ per robot the :class:`Tracker`
    and takes the largest blob that does not touch the image border (the background beyond the
    floor is bright and its edges can look like anything);
 2. fits the marker's known shape to the pixels around the blob at sub-pixel precision
-   (:func:`fit_markers`, all robots in one batch): the pixel centers are mapped to the ground
-   at plate height (homography, then the height correction of
+   (:func:`central.physical.marker_fit.fit_markers`, all robots in one batch): the pixel
+   centers are mapped to the ground at plate height (homography, then the height correction of
    :mod:`central.physical.calibration`), where the plate is a true disc; for a candidate center
    and yaw each pixel's share of the plate-colored part (the disc without the cue) is modelled
    with one-pixel soft edges (:func:`marker_parts`), and the pixels' chroma (``max - min`` of
@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from central.physical.calibration import GroundCalibration
+from central.physical.marker_fit import cue_area, fit_markers, plate_centroid_offset
 
 #: OpenCV 8-bit hue runs 0..179 (degrees / 2).
 HUE_UNITS = 180.0
@@ -84,219 +85,6 @@ class TrackResult:
     lost: np.ndarray
     frames_lost: np.ndarray
     image_px: np.ndarray
-
-
-@dataclass(frozen=True)
-class MarkerFit:
-    """One marker's result of :func:`fit_markers` (lengths in the units of its points)."""
-
-    yaw_rad: float
-    center: np.ndarray
-    #: ``b`` and ``a`` of ``obs = a + b * coverage``: the plate's contrast (positive when the
-    #: fit makes sense) and the level of everything else.
-    contrast: float
-    background: float
-    #: Root mean square residual of the observations.
-    rms: float
-    #: Positive contrast, finite, and the center moved less than a radius from its start.
-    ok: bool
-
-
-def cue_area(radius: float, half_width: float) -> float:
-    """Area of the cue: the stripe ``x >= 0, |y| <= w`` inside the disc of radius ``R``."""
-    w = min(max(half_width, 0.0), radius)
-    r = radius
-    return w * math.sqrt(max(r * r - w * w, 0.0)) + r * r * math.asin(w / r)
-
-
-def plate_centroid_offset(radius: float, half_width: float) -> float:
-    """How far behind the plate's center the centroid of its plate-colored part lies.
-
-    The plate-colored part is the disc minus the cue stripe ``x >= 0, |y| <= w``, whose area is
-    :func:`cue_area` and whose first moment along ``x`` is ``R^2 w - w^3 / 3``. For the
-    half-disc cue (``w = R``) this is the half-disc's ``4 R / (3 pi)``.
-    """
-    w = min(max(half_width, 0.0), radius)
-    if w == 0.0:
-        return 0.0
-    moment = radius * radius * w - w**3 / 3.0
-    return moment / (math.pi * radius * radius - cue_area(radius, w))
-
-
-def marker_parts(d: np.ndarray, yaw: np.ndarray, radius: float | np.ndarray,
-                 half_width: float | np.ndarray, edge: float) -> tuple[np.ndarray, np.ndarray]:
-    """Soft coverages ``(..., M)`` of points by the marker's plate-colored part and by its cue.
-
-    ``d (..., M, 2)`` are the points relative to the candidate centers, ``yaw (...)`` the
-    candidates' headings, ``radius`` and ``half_width`` scalars or arrays of ``yaw``'s shape.
-    The cue is the stripe ``0 <= x``, ``|y| <= half_width`` (marker frame, ``x`` forward)
-    inside the disc of ``radius``, the plate-colored part the rest of the disc. Every edge is a
-    linear ramp of width ``edge`` (about one pixel: the share of a pixel that an edge crossing
-    it covers goes from 0 to 1 over one pixel).
-    """
-    yaw = np.asarray(yaw, dtype=np.float64)
-    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), yaw.shape)[..., None]
-    w = np.broadcast_to(np.asarray(half_width, dtype=np.float64), yaw.shape)[..., None]
-    inv = 1.0 / edge
-    c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
-    x = d[..., 0] * c + d[..., 1] * s
-    y = d[..., 1] * c - d[..., 0] * s
-    disc = np.clip(0.5 + (r - np.hypot(d[..., 0], d[..., 1])) * inv, 0.0, 1.0)
-    # A cue as wide as the plate is its whole front half: no side edges.
-    w_side = np.where(w < r, w, np.inf)
-    cue = (disc * np.clip(0.5 + x * inv, 0.0, 1.0)
-           * np.clip(0.5 + (w_side - np.abs(y)) * inv, 0.0, 1.0))
-    return np.asarray(disc - cue), np.asarray(cue)
-
-
-def plate_coverage_gradient(d: np.ndarray, yaw: np.ndarray, radius: np.ndarray,
-                            half_width: np.ndarray, edge: float) -> tuple[np.ndarray, np.ndarray]:
-    """Plate-colored coverage ``(n, m)`` of :func:`marker_parts` and its derivatives.
-
-    One candidate per marker: ``d (n, m, 2)`` are the points relative to the centers,
-    ``yaw``, ``radius`` and ``half_width`` have shape ``(n,)``. The derivatives ``(n, 3, m)``
-    are by the yaw and by the center's x and y (where a ramp is clipped, 0).
-    """
-    inv = 1.0 / edge
-    r, w = radius[:, None], half_width[:, None]
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    dx, dy = d[..., 0], d[..., 1]
-    x = dx * c + dy * s
-    y = dy * c - dx * s
-    rho = np.maximum(np.hypot(dx, dy), 1e-9)
-
-    def ramp(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The clipped ramp ``0.5 + u / edge`` and its slope."""
-        v = 0.5 + u * inv
-        return np.clip(v, 0.0, 1.0), np.where((v > 0.0) & (v < 1.0), inv, 0.0)
-
-    disc, g_disc = ramp(r - rho)
-    front, g_front = ramp(x)
-    side, g_side = ramp(np.where(w < r, w, np.inf) - np.abs(y))
-    g_side = -np.sign(y) * g_side  # d side / d y
-    cue = front * side
-    plate = disc * (1.0 - cue)
-    # d plate = d disc (1 - cue) - disc (d front side + front d side), with
-    # d disc = -g_disc d rho, d front = g_front d x, d side = g_side d y.
-    k_rho = -g_disc * (1.0 - cue)
-    k_x = -disc * g_front * side
-    k_y = -disc * front * g_side
-    # Yaw turns the marker frame: dx/dyaw = y, dy/dyaw = -x. Moving the center by (ex, ey)
-    # moves the points by (-ex, -ey) relative to it.
-    d_yaw = k_x * y - k_y * x
-    d_cx = -k_rho * dx / rho - k_x * c + k_y * s
-    d_cy = -k_rho * dy / rho - k_x * s - k_y * c
-    return np.asarray(plate), np.stack((d_yaw, d_cx, d_cy), axis=1)
-
-
-#: Largest Gauss-Newton step of :func:`fit_markers`: yaw (rad), center (units).
-_MAX_STEP = np.array([0.3, 1.0, 1.0])
-
-
-def fit_markers(points: np.ndarray, obs: np.ndarray, weights: np.ndarray, centroids: np.ndarray,
-                radius: np.ndarray, half_width: np.ndarray, edge: float = 1.0,
-                coarse_yaws: int = 8, iterations: int = 5,
-                second_start: float = 0.7) -> list[MarkerFit]:
-    """Center and yaw of each of ``n`` markers from its own observations, in one batch.
-
-    Marker ``j`` is observed as ``obs[j] (m,)`` at ``points[j] (m, 2)`` where ``weights[j]`` is
-    1 (0 for padding): high on its plate-colored part, low elsewhere (on the cue and the
-    background alike). ``centroids[j]`` is where the plate-colored part's centroid was seen
-    (e.g. its blob's), ``radius[j]`` and ``half_width[j]`` are the plate's radius and the cue's
-    half-width. Use units of about one image pixel (``edge`` is a pixel's width in them).
-
-    The model is ``obs = a + b * coverage`` (:func:`marker_parts`), ``a, b`` solved in least
-    squares for any geometry. Each of ``coarse_yaws`` yaws is tried with the center the
-    centroid implies (:func:`plate_centroid_offset`); Gauss-Newton iterations on
-    ``(yaw, center)`` (with ``a, b`` projected out) start from the best one, and also from the
-    best one at least 90 degrees away from it when that scores at least ``second_start`` times
-    as well (a marker seen small can fit nearly as well turned around, and Gauss-Newton does
-    not get across); the better end wins.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    z = np.asarray(obs, dtype=np.float64)
-    wt = np.asarray(weights, dtype=np.float64)
-    if pts.ndim != 3 or pts.shape[2] != 2 or z.shape != pts.shape[:2] or wt.shape != z.shape:
-        raise ValueError(f"points must be (n, m, 2) with obs and weights (n, m), got "
-                         f"{pts.shape}, {z.shape}, {wt.shape}")
-    n = len(pts)
-    if n == 0:
-        return []
-    r = np.asarray(radius, dtype=np.float64).reshape(n)
-    hw = np.asarray(half_width, dtype=np.float64).reshape(n)
-    if not (np.all(r > 0.0) and np.all(hw > 0.0) and edge > 0.0):
-        raise ValueError("radius, half_width and edge must be positive")
-    count = wt.sum(axis=1)
-    if np.any(count < 6):
-        raise ValueError("every marker needs at least 6 points of weight 1")
-    if coarse_yaws < 4 or iterations < 0:
-        raise ValueError(f"need coarse_yaws >= 4 and iterations >= 0, got {coarse_yaws}, "
-                         f"{iterations}")
-
-    def centered(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """``a (k, ..., m)`` minus its mean over each marker's points, zero on padding."""
-        w_ = wt[rows].reshape(len(rows), *([1] * (a.ndim - 2)), -1)
-        mean = (a * w_).sum(axis=-1, keepdims=True) / count[rows].reshape(w_.shape[:-1] + (1,))
-        return np.asarray((a - mean) * w_)
-
-    every = np.arange(n)
-    zc = centered(z, every)
-    # Coarse search: the yaws, each with the center that the centroid implies.
-    off = np.array([plate_centroid_offset(float(r[j]), float(hw[j])) for j in range(n)])
-    yaws = np.linspace(-math.pi, math.pi, coarse_yaws, endpoint=False)
-    centers = (np.asarray(centroids, dtype=np.float64).reshape(n, 1, 2)
-               + off[:, None, None] * np.stack((np.cos(yaws), np.sin(yaws)), axis=1))
-    cov = centered(marker_parts(pts[:, None] - centers[:, :, None],
-                                np.broadcast_to(yaws, (n, coarse_yaws)), r[:, None],
-                                hw[:, None], edge)[0], every)
-    num = np.einsum("nkm,nm->nk", cov, zc)
-    score = np.where(num > 0.0, num * num / (np.einsum("nkm,nkm->nk", cov, cov) + 1e-12), 0.0)
-    best = np.argmax(score, axis=1)
-    turn = np.abs((yaws[None, :] - yaws[best][:, None] + math.pi) % (2.0 * math.pi) - math.pi)
-    other = np.argmax(np.where(turn >= math.pi / 2.0 - 1e-9, score, -1.0), axis=1)
-    twice = score[every, other] >= second_start * score[every, best]
-    rows = np.r_[every, every[twice]]  # the marker of each start
-    first = np.r_[best, other[twice]]
-    start = centers[rows, first]
-    p = np.c_[yaws[first], start]
-    ridge = 1e-6 * np.eye(3)
-    for _ in range(iterations):
-        plate, grad = plate_coverage_gradient(pts[rows] - p[:, None, 1:], p[:, 0], r[rows],
-                                              hw[rows], edge)
-        f = centered(plate, rows)
-        var = np.maximum(np.einsum("km,km->k", f, f), 1e-9)
-        b = np.einsum("km,km->k", f, zc[rows]) / var
-        res = zc[rows] - b[:, None] * f
-        jac = b[:, None, None] * centered(grad, rows)
-        jac -= np.einsum("kim,km->ki", jac, f)[..., None] * (f / var[:, None])[:, None]
-        jtj = np.einsum("kim,kjm->kij", jac, jac)
-        jtj += ridge * (np.trace(jtj, axis1=1, axis2=2)[:, None, None] + 1e-12)
-        step = np.linalg.solve(jtj, np.einsum("kim,km->ki", jac, res)[..., None])[..., 0]
-        step = np.clip(step, -_MAX_STEP, _MAX_STEP)
-        p = p + step
-        if float(np.abs(step).max()) < 1e-4:
-            break
-    plate = marker_parts(pts[rows] - p[:, None, 1:], p[:, 0], r[rows], hw[rows], edge)[0]
-    f = centered(plate, rows)
-    var = np.maximum(np.einsum("km,km->k", f, f), 1e-9)
-    num = np.einsum("km,km->k", f, zc[rows])
-    explained = np.where(num > 0.0, num * num / var, 0.0)
-    # The better end of each marker's starts (the first start unless the second beats it).
-    pick = every.copy()
-    second = np.arange(n, len(rows))
-    better = explained[second] > explained[rows[second]]
-    pick[rows[second[better]]] = second[better]
-    p, start, plate, f = p[pick], start[pick], plate[pick], f[pick]
-    b = num[pick] / var[pick]
-    a = ((z - b[:, None] * plate) * wt).sum(axis=1) / count
-    resid = zc - b[:, None] * f
-    rms = np.sqrt(np.einsum("nm,nm->n", resid, resid) / count)
-    moved = np.hypot(p[:, 1] - start[:, 0], p[:, 2] - start[:, 1])
-    ok = (b > 0.0) & np.all(np.isfinite(p), axis=1) & (moved < r)
-    yaw = (p[:, 0] + math.pi) % (2.0 * math.pi) - math.pi
-    return [MarkerFit(yaw_rad=float(yaw[j]), center=p[j, 1:].copy(), contrast=float(b[j]),
-                      background=float(a[j]), rms=float(rms[j]), ok=bool(ok[j]))
-            for j in range(n)]
 
 
 def _circ_dist(h: np.ndarray, ref: float) -> np.ndarray:

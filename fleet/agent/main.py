@@ -1,90 +1,17 @@
 """``dynafleet agent``: one robot agent as its own process over Zenoh (DESIGN §1, §3-6, §10).
 
-:class:`AgentConfig` is everything the process needs (the maze is not part of it: the agent asks
-central); :func:`main` opens the zenoh session and runs an :class:`fleet.agent.node.AgentNode`
+:func:`main` takes an :class:`fleet.agent.config.AgentConfig` (everything the process needs),
+opens the zenoh session and runs an :class:`fleet.agent.node.AgentNode`
 until the trials are done or SIGTERM/SIGINT, with a checkpoint and the result file at the end.
 """
 
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
-from pathlib import Path
 
+from fleet.agent.config import AgentConfig
 from fleet.agent.node import EXIT_STOPPED, AgentNode
-from fleet.core.driver import DriveLimits
-from fleet.core.learner import LearnerConfig
-from fleet.wire import messages as m
-from fleet.wire.session import CLOSE_TIMEOUT_S, LossSpec, NetConfig, exit_watchdog, stop_on_signals
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """Everything one agent process needs (the maze is not part of it)."""
-
-    agent_id: int
-    """The agent's id K: it drives robot K and starts on start K of the maze."""
-    trials: int
-    """Legs to complete (one leg = one trial of seed2, half a trial of seed1)."""
-    net: NetConfig = field(default_factory=NetConfig)
-    """The fleet's name and its routers."""
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
-    """The learner's parameters (a preset with changes)."""
-    seed: int = 0
-    """Seed of the agent's generator (with run and id: the same stream in any process)."""
-    run: int = 0
-    """Run number, for independent runs with one seed."""
-    coop_loss: LossSpec = field(default_factory=LossSpec)
-    """Loss, delay and duplication of the cooperation channels (discovery and value)."""
-    step_loss: float = 0.0
-    """Probability of losing a step request, and independently its reply."""
-    checkpoint: Path | None = None
-    """Checkpoint file (tables, model, counters, seq, generator state)."""
-    checkpoint_every: int = 200
-    """Real steps between checkpoints (0: only at leg ends and on SIGTERM)."""
-    resume: bool = False
-    """Continue from the checkpoint."""
-    result: Path | None = None
-    """Where the final JSON (legs and counters) is written."""
-    tables: Path | None = None
-    """Where the final tables (E, w, model, first-goal snapshot) are written, in the
-    experiment's tables/*.npz format (for dynafleet plot)."""
-    limits: DriveLimits = field(default_factory=DriveLimits)
-    """When a leg is given up as unfinished."""
-    step_timeout_s: float = 1.0
-    """Seconds to wait for central's answer to one step query."""
-    backoff_min_s: float = 0.001
-    """First pause before a retry, seconds (doubling up to backoff_max_s)."""
-    backoff_max_s: float = 0.2
-    """Longest pause between retries, seconds."""
-    progress_period_s: float = 0.25
-    """Seconds between progress messages."""
-    view_period_s: float = 0.5
-    """Seconds between publications of the tables for the live view (and one at every leg
-    end and at the finish); 0: at leg ends and the finish only."""
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.agent_id < m.MAX_AGENTS:
-            raise ValueError(f"agent id must be in 0..{m.MAX_AGENTS - 1}, got {self.agent_id}")
-        if self.trials < 1:
-            raise ValueError(f"trials must be at least 1, got {self.trials}")
-        if not 0.0 <= self.step_loss < 1.0:
-            raise ValueError(f"step loss must be in [0, 1), got {self.step_loss}")
-        if self.checkpoint_every < 0:
-            raise ValueError(f"checkpoint_every must be >= 0, got {self.checkpoint_every}")
-        if self.resume and self.checkpoint is None:
-            raise ValueError("--resume needs a checkpoint file")
-        if not self.learner.symmetric:
-            raise ValueError("a distributed agent walks back to its start (symmetric learning); "
-                             "being put back on the start by hand exists in dynafleet experiment "
-                             "and in seed2's mode only")
-        for name in ("step_timeout_s", "backoff_min_s", "backoff_max_s"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-
-    @property
-    def fleet(self) -> str:
-        return self.net.fleet
+from fleet.wire.session import CLOSE_TIMEOUT_S, exit_watchdog, stop_on_signals
 
 
 def main(config: AgentConfig, stop: threading.Event | None = None,

@@ -28,8 +28,9 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from fleet.agent.config import AgentConfig
 from fleet.agent.step_client import ZenohStepClient
 from fleet.core.agents import Agent, make_agent
 from fleet.core.driver import Driver, StepResult
@@ -38,9 +39,6 @@ from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agen
 from fleet.wire import messages as m
 from fleet.wire.checkpoint import read_checkpoint, write_checkpoint
 from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
-
-if TYPE_CHECKING:
-    from fleet.agent.main import AgentConfig
 
 CHANNEL_STEP, CHANNEL_DISCOVERY, CHANNEL_VALUE = 0, 1, 2
 EXIT_OK, EXIT_STOPPED, EXIT_UNFINISHED = 0, 3, 4

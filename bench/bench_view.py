@@ -4,8 +4,8 @@ One in-process grid fleet (:func:`fleet.core.sim.run_fleet`, no per-round delay)
 benchmark while the main thread cycles through phases of equal length, several times over:
 
 * ``no view``: the ``on_round`` hook counts steps only (no snapshots at all);
-* ``served, nobody watching``: :class:`fleet.view.live.SimSource` snapshots every ``period`` and the
-  server runs, but no client is connected;
+* ``served, nobody watching``: :class:`fleet.view.sources.SimSource` snapshots every ``period``
+  and the server runs, but no client is connected;
 * ``SSE client``: a client process reads ``/events`` and parses every event, as the page does;
 * ``poll client``: a client process fetches ``/state`` once a second (the page's fallback rate);
 * ``headless Chromium``: the real page in ``chromium --headless`` (when installed). On a small
@@ -34,7 +34,7 @@ from bench.machine import describe
 from fleet.core.learner import PRESETS
 from fleet.core.maze import load_maze
 from fleet.core.sim import run_fleet
-from fleet.view.live import SimSource, SimStopped, ViewServer, ViewState
+from fleet.view import SimSource, SimStopped, ViewServer, ViewState
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -106,7 +106,7 @@ def central_cli(argv: list[str]) -> int:
 def _central_view(config: Any, address: str, remote: bool) -> Any:
     from central.main import Extension
     from fleet.core.maze import load_maze
-    from fleet.view.live import LiveView, ViewError, parse_address
+    from fleet.view import LiveView, ViewError, parse_address
 
     try:
         parse_address(address)  # a bad address is an error before anything starts

@@ -556,7 +556,7 @@ def main(config: RunConfig) -> int:
     try:
         fleet.start()
         if config.view is not None:
-            from fleet.view.live import LiveView
+            from fleet.view import LiveView
 
             live = LiveView(fleet.session, config.fleet, config.view, maze=maze,
                             agents=config.agents, executor=config.executor,

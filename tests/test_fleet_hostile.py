@@ -179,7 +179,7 @@ def _view(k: int, seq: int, shape: tuple[int, int], fill: float = 1.0, **raw: An
 def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> None:
     """The view's keys (agents' tables, central's camera picture) under hostile input: every bad
     message is counted by reason and dropped, the tables shown never change."""
-    from fleet.view.live import LiveView, jpeg_from_rgb
+    from fleet.view import LiveView, jpeg_from_rgb
 
     maze = load_maze(MAZE)
     shape = maze.shape

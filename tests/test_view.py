@@ -23,7 +23,7 @@ from conftest import Browser, wait_until
 from fleet.core.learner import PRESETS
 from fleet.core.maze import load_maze
 from fleet.core.sim import run_fleet
-from fleet.view.live import (
+from fleet.view import (
     LiveView,
     SimSource,
     SimStopped,
@@ -645,7 +645,7 @@ def test_page_draws_streamed_tables_and_each_camera_frame(browser: Browser,
                                                           tmp_path: Path) -> None:
     """What a distributed physical run gives the page: tables from AgentView messages (through
     :class:`ZenohSource`) and a camera JPEG that changes; the <img> loads every new frame."""
-    from fleet.view.live import jpeg_from_rgb
+    from fleet.view import jpeg_from_rgb
 
     state = ViewState()
     src = ZenohSource(state, None, "pg", maze=load_maze(MAZE), agents=2, query=lambda: None)

@@ -2,6 +2,6 @@
 
 import sys
 
-from fleet.view.demo import demo_main
+from fleet.view.demo import cli_main
 
-sys.exit(demo_main(sys.argv[1:]))
+sys.exit(cli_main(sys.argv[1:]))

@@ -63,6 +63,6 @@ def jpeg_from_rgb(frame: np.ndarray, quality: int = 80) -> bytes:
 
 
 if __name__ == "__main__":  # the demo's old name, kept working (``python -m fleet.view`` is new)
-    from fleet.view.demo import demo_main
+    from fleet.view.demo import cli_main
 
-    sys.exit(demo_main(sys.argv[1:]))
+    sys.exit(cli_main(sys.argv[1:]))

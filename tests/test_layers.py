@@ -170,7 +170,7 @@ def test_every_module_loads_alone_within_its_layer() -> None:
     """Each module imported by itself in a clean interpreter (a fork taken before any project
     module was loaded): what ``sys.modules`` then holds keeps to the layers, and the core loads
     neither middleware, physics, vision nor plotting."""
-    names = sorted(MODULES)
+    names = sorted(n for n in MODULES if not n.endswith(".__main__"))  # scripts: they run
     r = subprocess.run([sys.executable, "-c", _PROBE, *names], cwd=ROOT, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 import urllib.request
 from pathlib import Path
 from typing import Any
@@ -86,25 +85,25 @@ def test_run_serves_a_live_view_that_updates(tmp_path):
          "--view", f"127.0.0.1:{port}", "--fleet", f"v{port}"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     seen: list[int] = []
-    tables = False
+    tables = [False]
+
+    def watched() -> bool:
+        state = get_json(f"http://127.0.0.1:{port}/state")
+        if not state or not state.get("agents"):
+            return False  # the server is not up yet, or nothing heard from the fleet
+        assert state["shape"] == [8, 10] and len(state["agents"]) == 2
+        total = sum(a["steps"] for a in state["agents"])
+        if not seen or total != seen[-1]:
+            seen.append(total)
+        # Each agent's world model, policy and evaluation, over zenoh (AgentView).
+        tables[0] = tables[0] or all(has_tables(a, [8, 10]) for a in state["agents"])
+        return len(seen) >= 3 and tables[0]
+
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            state = get_json(f"http://127.0.0.1:{port}/state")
-            if not state or not state.get("agents"):
-                time.sleep(0.1)  # the server is not up yet, or nothing heard from the fleet
-                continue
-            assert state["shape"] == [8, 10] and len(state["agents"]) == 2
-            total = sum(a["steps"] for a in state["agents"])
-            if not seen or total != seen[-1]:
-                seen.append(total)
-            # Each agent's world model, policy and evaluation, over zenoh (AgentView).
-            tables = tables or all(has_tables(a, [8, 10]) for a in state["agents"])
-            if len(seen) >= 3 and tables:
-                break
-            time.sleep(0.1)
+        wait_until(lambda: watched() or proc.poll() is not None, 120,
+                   "the view showing the fleet's steps and tables")
         assert len(seen) >= 3, f"the view never showed the step count changing: {seen}"
-        assert tables, "the view never showed both agents' tables"
+        assert tables[0], "the view never showed both agents' tables"
         assert proc.wait(timeout=180) == 0
     finally:
         out = stop(proc)
@@ -114,23 +113,21 @@ def test_run_serves_a_live_view_that_updates(tmp_path):
 def test_physical_run_streams_the_camera_to_the_view(tmp_path):
     port = free_port()
     proc = physical_run(tmp_path, port, f"c{port}")
-    jpeg = b""
-    state: dict[str, Any] | None = None
     try:
-        deadline = time.monotonic() + 150
-        while time.monotonic() < deadline and proc.poll() is None and not jpeg:
-            jpeg = get_bytes(f"http://127.0.0.1:{port}/camera.jpg")
-            if not jpeg:
-                time.sleep(0.2)
+        jpeg = wait_until(lambda: get_bytes(f"http://127.0.0.1:{port}/camera.jpg")
+                          or (proc.poll() is not None and b"-"), 150, "a camera frame")
         assert jpeg[:2] == b"\xff\xd8", "the view never served a camera frame"
         # Central's picture: the grid drawn on the camera image (seed1 Fig. 3).
         assert grid_pixels(jpeg) > 500
-        while time.monotonic() < deadline and proc.poll() is None:
+
+        def with_tables() -> dict[str, Any] | None:
             state = get_json(f"http://127.0.0.1:{port}/state")
             if state and state["agents"] and has_tables(state["agents"][0], state["shape"]):
-                break
-            time.sleep(0.2)
-        assert state is not None and has_tables(state["agents"][0], state["shape"])
+                return state
+            return None
+        state = wait_until(lambda: with_tables() or (proc.poll() is not None and {}), 150,
+                           "agent 0's tables in the view")
+        assert state and has_tables(state["agents"][0], state["shape"])
         assert state["executor"] == "physical" and state["camera_seq"] >= 1
         assert proc.wait(timeout=180) == 0
     finally:
@@ -183,21 +180,20 @@ def test_central_serves_the_view_on_its_own(tmp_path):
              str(ROOT / "mazes/two_robot.maze"), "--agents", "2", "--fleet", f"cv{port}",
              "--router", router, "--view", f"127.0.0.1:{port}"],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        state = None
         try:
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline and proc.poll() is None:
+            def central_seen() -> dict[str, Any] | None:
                 try:
                     with urllib.request.urlopen(f"http://127.0.0.1:{port}/state",
                                                 timeout=2) as r:
                         state = json.loads(r.read())
                 except OSError:
-                    time.sleep(0.1)
-                    continue
+                    return None
                 if state.get("central_alive") and len(state.get("agents", [])) == 2:
-                    break
-                time.sleep(0.1)
-            assert state is not None and state["shape"] == [8, 10]
+                    return dict(state)
+                return None
+            state = wait_until(lambda: central_seen() or (proc.poll() is not None and {}), 60,
+                               "central's view showing central and 2 agents")
+            assert state and state["shape"] == [8, 10]
             assert state["central_alive"] and len(state["agents"]) == 2
         finally:
             proc.terminate()

@@ -22,7 +22,7 @@ from fleet.core.sim import run_fleet
 
 REPO = Path(__file__).resolve().parent.parent
 MAZES = REPO / "mazes"
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]  # processes over zenoh
 
 
 def run_distributed(tmp_path: Path, maze: Path, agents: int, trials: int,

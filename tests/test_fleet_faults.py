@@ -20,7 +20,7 @@ from fleet.wire.checkpoint import read_checkpoint
 
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]  # processes killed and restarted
 
 
 @pytest.fixture

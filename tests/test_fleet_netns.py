@@ -25,7 +25,7 @@ from fleet import runner
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"
 DROP = 0.05
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]  # network namespaces
 
 
 def _sh(*args: str) -> subprocess.CompletedProcess[str]:

@@ -95,6 +95,7 @@ def test_bad_arguments_are_named() -> None:
 # ---------------------------------------------------------------------------- learning runs
 
 
+@pytest.mark.slow
 def test_one_agent_learns_exactly_what_its_grid_run_learns() -> None:
     seed, legs = 2, 2
     grid = run_fleet(ONE, 1, CFG, legs, seed)
@@ -114,6 +115,7 @@ def test_one_agent_learns_exactly_what_its_grid_run_learns() -> None:
           f"{st.sim_speed:.2f}x")
 
 
+@pytest.mark.slow
 def test_two_agents_complete_two_legs_without_touching() -> None:
     seed, legs = 2, 2
     with World(TWO, 2, image_size=IMAGE) as w:

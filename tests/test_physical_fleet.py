@@ -31,7 +31,8 @@ from fleet.wire.queries import send_estop
 REPO = Path(__file__).resolve().parent.parent
 MAZES = REPO / "mazes"
 TWO = "0...\n.#..\n1..G\n"
-pytestmark = pytest.mark.timeout(240)
+# Processes: router, world, central and agents.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 
 def _config(tmp_path: Path, maze: Path, agents: int, **kw: Any) -> runner.RunConfig:

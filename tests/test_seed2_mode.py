@@ -20,6 +20,8 @@ from simworld.odometry import OdometryConfig, WheelOdometry
 from simworld.sonar import Sonar, SonarConfig
 from simworld.world import RAISED_FILL, World
 
+pytestmark = pytest.mark.slow  # pybullet runs of whole trials
+
 MAZE = load_maze(Path(__file__).resolve().parent.parent / "mazes" / "seed2_fig2.maze")
 CS = 0.25
 

@@ -385,6 +385,7 @@ def test_zenoh_source_without_a_maze_takes_grid_and_goal_from_views() -> None:
     assert snap["view_rejected"] == 1
 
 
+@pytest.mark.slow
 def test_zenoh_source_over_a_real_session() -> None:
     """Progress, liveliness and central's status over zenoh on loopback."""
     zenoh = pytest.importorskip("zenoh")
@@ -438,6 +439,7 @@ def test_zenoh_source_over_a_real_session() -> None:
             central_s.close()
 
 
+@pytest.mark.slow
 def test_agent_publishes_its_tables_at_a_low_rate_and_never_fails() -> None:
     """An agent process's AgentView over real zenoh: what the view then shows is the learner's
     model, policy and evaluation; rate-limited; a grid too large, or a closed session, never
@@ -507,6 +509,7 @@ def _yellow_and_red(jpeg: bytes) -> tuple[tuple[int, ...], int, int]:
     return img.shape, int(yellow.sum()), int(red.sum())
 
 
+@pytest.mark.slow
 def test_camera_feed_draws_grid_and_poses_and_only_when_watched() -> None:
     """Central's picture for the view: the camera frame with the grid and the tracked pose,
     published over zenoh at most ``max_hz`` (wall clock), nothing when nobody listens."""
@@ -578,6 +581,7 @@ def test_camera_feed_draws_grid_and_poses_and_only_when_watched() -> None:
 
 # -- (b) the page in headless Chromium (the ``browser`` fixture: tests/conftest.py) ---------
 
+@pytest.mark.slow
 def test_page_shows_a_running_grid_fleet(browser: Browser, tmp_path: Path) -> None:
     state = ViewState()
     with ViewServer(state, "127.0.0.1", 0) as server, FleetThread(state):
@@ -600,6 +604,7 @@ def test_page_shows_a_running_grid_fleet(browser: Browser, tmp_path: Path) -> No
         assert not page.errors(), page.errors()
 
 
+@pytest.mark.slow
 def test_page_shows_dead_agents_and_central_loss(browser: Browser) -> None:
     state = ViewState()
     state.update(snapshot([agent_rec(0, steps=3), agent_rec(1, steps=4)]))
@@ -620,6 +625,7 @@ def test_page_shows_dead_agents_and_central_loss(browser: Browser) -> None:
         assert not page.errors(), page.errors()
 
 
+@pytest.mark.slow
 def test_page_reconnects_when_the_server_restarts(browser: Browser) -> None:
     state = ViewState()
     state.update(snapshot([agent_rec(0, steps=1)]))
@@ -641,6 +647,7 @@ def test_page_reconnects_when_the_server_restarts(browser: Browser) -> None:
         server.close()
 
 
+@pytest.mark.slow
 def test_page_draws_streamed_tables_and_each_camera_frame(browser: Browser,
                                                           tmp_path: Path) -> None:
     """What a distributed physical run gives the page: tables from AgentView messages (through

@@ -16,9 +16,12 @@ from typing import Any
 
 import cv2
 import numpy as np
+import pytest
 from conftest import Browser, wait_until
 
 from fleet.wire.session import free_port
+
+pytestmark = pytest.mark.slow  # processes and a browser
 
 ROOT = Path(__file__).resolve().parents[1]
 

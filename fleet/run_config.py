@@ -1,0 +1,125 @@
+"""One distributed run's configuration: :class:`RunConfig` (``dynafleet run``'s options).
+
+It refers to the children's defaults (agent, central, world, network) instead of restating
+them; :class:`fleet.supervisor.Fleet` turns it into each child's whole configuration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from central.main import CentralConfig
+from fleet.agent.config import AgentConfig
+from fleet.core.driver import DriveLimits
+from fleet.core.learner import PRESETS, LearnerConfig, Preset
+from fleet.wire import messages as m
+from fleet.wire.session import (
+    LossSpec,
+    NetConfig,
+    check_endpoint,
+)
+from simworld.process import WorldConfig
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One distributed run on this machine."""
+
+    maze: Path
+    """Maze file (only central and the world read it)."""
+    agents: int
+    """Number of agent processes."""
+    trials: int
+    """Legs per agent (with symmetric learning: out and back count one each)."""
+    out: Path
+    """Output directory: results, logs, checkpoints, the journal, the children's configs."""
+    executor: Literal["grid", "physical"] = "grid"
+    """grid: steps answered from the maze; physical: the pybullet world through the camera."""
+    loss: float = LossSpec.loss
+    """Drop probability of the cooperation channels (discovery and value)."""
+    delay_s: float = LossSpec.delay_s
+    """Extra latency of every cooperation message, seconds."""
+    duplicate: float = LossSpec.duplicate
+    """Probability that a cooperation message is delivered twice."""
+    step_loss: float = AgentConfig.step_loss
+    """Drop probability of step requests and of their replies (exactly-once is kept)."""
+    seed: int = AgentConfig.seed
+    """Seed of the agents' generators (and of the world)."""
+    run: int = AgentConfig.run
+    """Run number, for independent runs with one seed."""
+    preset: Preset = "default"
+    """Learner preset: paper (the papers' algorithm) or default (dynafleet's)."""
+    planning: int | None = None
+    """Hypothetical steps per real step (default: the preset's)."""
+    merge: Literal["mirrored", "literal"] | None = None
+    """How received policy values are merged (default: the preset's)."""
+    share_free: bool | None = None
+    """Record a received transition's cells as FREE (default: the preset's)."""
+    zenoh_config: Path | None = None
+    """A zenoh JSON5 file every process merges (credentials, TLS, access control)."""
+    router: str | None = None
+    """Endpoint the embedded router listens on (default tcp/127.0.0.1:<free port>)."""
+    external_router: bool = False
+    """Connect to a running router at --router instead of embedding one."""
+    fleet: str = "run"
+    """Fleet name (the key prefix dynafleet/<fleet>/)."""
+    checkpoint_every: int = AgentConfig.checkpoint_every
+    """Real steps between an agent's checkpoints (0: only at leg ends and at exit)."""
+    grace_s: float = CentralConfig.grace_s
+    """A dead agent's cell is freed this long after its liveliness token went away."""
+    max_decisions_per_leg: int = DriveLimits.max_decisions_per_leg
+    """A leg that takes this many decisions is stopped and reported unfinished."""
+    timeout_s: float | None = None
+    """Stop the fleet after this many seconds (default: never)."""
+    progress: bool = True
+    """Show progress on the terminal."""
+    json_progress: bool = False
+    """Progress as JSON lines on stdout."""
+    view: str | None = None
+    """Serve a live web view of the fleet on HOST:PORT, e.g. 127.0.0.1:8080."""
+    view_remote: bool = False
+    """Allow --view on a non-loopback address."""
+    lease_ms: int = NetConfig.lease_ms
+    """Transport lease, ms: a hung process is declared gone after about this long."""
+    image: str = WorldConfig.image
+    """Physical executor: the world's camera image WxH."""
+    camera_hz: float = WorldConfig.camera_hz
+    """Physical executor: camera rate (simulated time)."""
+    link: Literal["ideal", "radio"] = CentralConfig.link
+    """Physical executor: ideal, or radio (seed1's 1200 bit/s link)."""
+    cruise: float = CentralConfig.cruise_wheel_rad_s
+    """Physical executor: cruise wheel speed, rad/s."""
+    step_timeout_s: float | None = None
+    """Agents' step query timeout (default: the agent's; 5 s with the physical executor)."""
+
+    def __post_init__(self) -> None:
+        m.check_fleet(self.fleet)
+        if self.executor not in ("grid", "physical"):
+            raise ValueError(f"executor {self.executor!r} is not available; use grid or "
+                             f"physical")
+        if self.link not in ("ideal", "radio"):
+            raise ValueError(f"link must be ideal or radio, got {self.link!r}")
+        if not 1 <= self.agents <= m.MAX_AGENTS:
+            raise ValueError(f"agents must be in 1..{m.MAX_AGENTS}, got {self.agents}")
+        if self.trials < 1:
+            raise ValueError(f"trials must be at least 1, got {self.trials}")
+        for name in ("loss", "duplicate"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be a probability in [0, 1], got {v}")
+        if not 0.0 <= self.step_loss < 1.0:
+            raise ValueError(f"step loss must be a probability in [0, 1), got {self.step_loss}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.external_router and self.router is None:
+            raise ValueError("an external router needs --router ENDPOINT")
+        if self.router is not None:
+            check_endpoint(self.router)
+
+    def learner(self) -> LearnerConfig:
+        """The agents' learner: the preset with this run's changes."""
+        changes = {k: v for k, v in (("planning", self.planning), ("merge", self.merge),
+                                     ("share_free", self.share_free)) if v is not None}
+        return PRESETS[self.preset].with_(**changes)

@@ -1,0 +1,429 @@
+"""The supervisor of one fleet on this machine: the router session and every child process.
+
+:class:`Fleet` embeds the zenoh router (a Python session in router mode on
+``tcp/127.0.0.1:PORT``) or connects to an external one, writes each child's whole configuration
+(``OUT/config/*.json``) and starts the world (physical executor), central and the agents as
+fresh interpreters (never forked after a session exists), follows their progress and central's
+liveliness, stops them (SIGTERM, then the threads' stacks into their logs and SIGKILL), and
+collects ``legs.csv`` and ``summary.json`` from the agents' result files. The multi-process
+tests and the benchmarks use it to kill, restart and query single processes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from central.main import CentralConfig
+from fleet.agent.config import AgentConfig
+from fleet.core.driver import DriveLimits
+from fleet.core.learner import LegStats
+from fleet.core.maze import load_maze, shortest_path_length
+from fleet.options import write_config
+from fleet.results import slug
+from fleet.run_config import RunConfig
+from fleet.wire import messages as m
+from fleet.wire.session import (
+    PARENT_ENV,
+    LossSpec,
+    NetConfig,
+    client_config,
+    free_port,
+    router_config,
+    tcp_endpoint,
+    undeclare_all,
+)
+from simworld.process import WorldConfig
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def child_env() -> dict[str, str]:
+    """The environment of the fleet's processes: this checkout first on the path, unbuffered
+    output, and the runner's pid (they stop when the runner dies)."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep)
+    env["PYTHONUNBUFFERED"] = "1"
+    env[PARENT_ENV] = str(os.getpid())  # the children stop when the runner dies
+    return env
+
+
+class Fleet:
+    """Supervisor of one fleet: router session, central and agent processes."""
+
+    def __init__(self, config: RunConfig) -> None:
+        self.config = config
+        self.endpoint = config.router or tcp_endpoint(free_port())
+        config.out.mkdir(parents=True, exist_ok=True)
+        self.session: Any = None
+        self.central: subprocess.Popen[bytes] | None = None
+        self.world: subprocess.Popen[bytes] | None = None
+        self.agents: dict[int, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self.progress: dict[int, m.Progress] = {}
+        self.rejections = m.Rejections()
+        self._central_alive = threading.Event()
+        self._decls: list[Any] = []
+        #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
+        self.prefix: list[str] = []
+        self._t0 = time.monotonic()
+
+    # -- files ------------------------------------------------------------------------------
+    def path(self, name: str) -> Path:
+        return self.config.out / name
+
+    def result_path(self, k: int) -> Path:
+        return self.path(f"agent_{k}.json")
+
+    @property
+    def label(self) -> str:
+        """The configuration's label in legs.csv and summary.json (and the tables' names)."""
+        return f"fleet-{self.config.preset}-loss{self.config.loss:g}"
+
+    def checkpoint_path(self, k: int) -> Path:
+        return self.path(f"agent_{k}.ckpt")
+
+    # -- zenoh ------------------------------------------------------------------------------
+    def open(self) -> None:
+        import zenoh
+
+        c = self.config
+        if c.external_router:
+            conf = client_config([self.endpoint], c.zenoh_config, c.lease_ms)
+        else:
+            conf = router_config([self.endpoint], c.zenoh_config, c.lease_ms)
+        self.session = zenoh.open(conf)
+        self._decls.append(self.session.declare_subscriber(m.key_progress(c.fleet),
+                                                           self._on_progress))
+        self._decls.append(self.session.liveliness().declare_subscriber(
+            m.key_alive_central(c.fleet), self._on_central, history=True))
+
+    def subscribe(self, key: str, callback: Any) -> None:
+        """Listen on ``key`` with the runner's session until the fleet closes (tests, tools)."""
+        self._decls.append(self.session.declare_subscriber(key, callback))
+
+    def stream_camera(self, live: Any) -> None:
+        """Show central's annotated camera picture (grid and tracked poses drawn on it, at most
+        about 2 Hz: :mod:`central.physical.camera_feed`) in the live view."""
+
+        def on_picture(sample: Any) -> None:  # decode and store only: no zenoh calls here
+            try:
+                _, _, jpeg = m.decode_view_camera(bytes(sample.payload.to_bytes()))
+                live.state.set_camera(jpeg)
+            except (m.Rejected, ValueError):
+                self.rejections.count("camera_frame")
+
+        self._decls.append(self.session.declare_subscriber(
+            m.key_view_camera(self.config.fleet), on_picture))
+
+    def _on_progress(self, sample: Any) -> None:
+        try:
+            msg = m.decode(bytes(sample.payload.to_bytes()), m.Progress, agents=self.config.agents)
+            if m.agent_of_key(str(sample.key_expr)) != msg.sender:
+                raise m.Rejected("sender_mismatch")
+            assert isinstance(msg, m.Progress)
+            self.progress[msg.sender] = msg
+        except m.Rejected as exc:
+            self.rejections.count(exc.reason)
+
+    def _on_central(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._central_alive.set()
+        else:
+            self._central_alive.clear()
+
+    def wait_central(self, timeout_s: float = 30.0) -> bool:
+        return self._central_alive.wait(timeout_s)
+
+    def status(self, timeout_s: float = 2.0) -> m.Status | None:
+        from fleet.wire.queries import query_status
+
+        return query_status(self.session, self.config.fleet, timeout_s)
+
+    # -- processes --------------------------------------------------------------------------
+    def spawn(self, args: list[str], log_name: str) -> subprocess.Popen[bytes]:
+        """``dynafleet ARGS`` as a child (in its own session), its output appended to OUT/LOG."""
+        log = open(self.path(log_name), "ab")  # noqa: SIM115 (closed in close())
+        self._logs.append(log)
+        return subprocess.Popen([*self.prefix, sys.executable, "-m", "fleet.cli", *args],
+                                stdout=log,
+                                stderr=subprocess.STDOUT, env=child_env(), cwd=str(REPO_ROOT),
+                                start_new_session=True)
+
+    def net(self) -> NetConfig:
+        """How every child reaches the fleet: the run's router and fleet name."""
+        c = self.config
+        return NetConfig(c.fleet, (self.endpoint,), c.zenoh_config, c.lease_ms)
+
+    def world_config(self) -> WorldConfig:
+        """The world process of the physical executor (lock-step, robots on the maze starts)."""
+        c = self.config
+        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net(), image=c.image,
+                           camera_hz=c.camera_hz, seed=c.seed)
+
+    def central_config(self) -> CentralConfig:
+        c = self.config
+        physical = c.executor == "physical"
+        return CentralConfig(
+            maze=None if physical else c.maze, net=self.net(), preset=c.preset,
+            agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
+            executor=c.executor, status_file=self.path("central.json"), link=c.link,
+            camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
+            record=self.path("camera") if physical else None)
+
+    def agent_config(self, k: int, resume: bool = False) -> AgentConfig:
+        c = self.config
+        timeout = c.step_timeout_s or (5.0 if c.executor == "physical"
+                                       else AgentConfig.step_timeout_s)
+        return AgentConfig(
+            agent_id=k, trials=c.trials, net=self.net(), learner=c.learner(), seed=c.seed,
+            run=c.run, coop_loss=LossSpec(c.loss, c.delay_s, c.duplicate),
+            step_loss=c.step_loss, checkpoint=self.checkpoint_path(k),
+            checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
+            tables=self.path("tables") / f"{slug(self.label)}_agent{k}.npz",
+            limits=DriveLimits(max_decisions_per_leg=c.max_decisions_per_leg),
+            step_timeout_s=timeout)
+
+    def _args(self, command: str, config: Any, name: str) -> list[str]:
+        """``COMMAND --config OUT/config/NAME.json``: the child gets its configuration whole."""
+        return [command, "--config", str(write_config(config, self.path("config") /
+                                                       f"{name}.json"))]
+
+    def world_args(self) -> list[str]:
+        return self._args("world", self.world_config(), "world")
+
+    def central_args(self) -> list[str]:
+        return self._args("central", self.central_config(), "central")
+
+    def agent_args(self, k: int, resume: bool = False) -> list[str]:
+        return self._args("agent", self.agent_config(k, resume), f"agent_{k}")
+
+    def start_world(self) -> None:
+        self.world = self.spawn(self.world_args(), "world.log")
+
+    def start_central(self) -> None:
+        self.central = self.spawn(self.central_args(), "central.log")
+
+    def start_agent(self, k: int, resume: bool = False) -> None:
+        self.agents[k] = self.spawn(self.agent_args(k, resume), f"agent_{k}.log")
+
+    #: What a run leaves in OUT; a new run replaces them (never other files).
+    RUN_FILES = ("central.journal", "central.json", "central.log", "world.log", "legs.csv",
+                 "summary.json", "agent_*.ckpt", "agent_*.json", "agent_*.log", "tables/*.npz",
+                 "camera/*.png", "camera/*.gif", "camera/*.npz", "config/*.json")
+
+    def clear_previous(self) -> int:
+        """Remove a previous run's files from OUT (its journal would otherwise be replayed by
+        the new central, and its logs appended to); how many were removed."""
+        n = 0
+        for pattern in self.RUN_FILES:
+            for p in self.config.out.glob(pattern):
+                if p.is_file():
+                    p.unlink()
+                    n += 1
+        return n
+
+    def start(self) -> None:
+        removed = self.clear_previous()
+        if removed and self.config.progress:
+            print(f"dynafleet run: {self.config.out} held a previous run: its {removed} files "
+                  f"are replaced", flush=True)
+        self.open()
+        if self.config.executor == "physical":
+            self.start_world()
+        self.start_central()
+        for k in range(self.config.agents):
+            self.start_agent(k)
+
+    def signal_central(self, sig: int) -> None:
+        if self.central is not None and self.central.poll() is None:
+            self.central.send_signal(sig)
+
+    def signal_agent(self, k: int, sig: int) -> None:
+        p = self.agents.get(k)
+        if p is not None and p.poll() is None:
+            p.send_signal(sig)
+
+    def wait_agents(self, timeout_s: float | None = None,
+                    agents: list[int] | None = None) -> dict[int, int | None]:
+        """Wait until the given agents exited (or the timeout); their exit codes."""
+        ids = list(self.agents) if agents is None else agents
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        last_print = -math.inf  # a first progress record at once, then one a second
+        while True:
+            codes = {k: self.agents[k].poll() for k in ids}
+            if all(c is not None for c in codes.values()):
+                if self.config.progress and self.config.json_progress:
+                    print(json.dumps(self.progress_record()), flush=True)  # the final state
+                return codes
+            if deadline is not None and time.monotonic() > deadline:
+                return codes
+            if self.config.progress and time.monotonic() - last_print >= 1.0:
+                last_print = time.monotonic()
+                if self.config.json_progress:
+                    print(json.dumps(self.progress_record()), flush=True)
+                else:
+                    print(self.progress_line(), flush=True)
+            time.sleep(0.02)
+
+    def progress_record(self) -> dict[str, Any]:
+        """Per agent leg and steps, fleet totals, elapsed time and an estimate of what is left.
+
+        The estimate extrapolates the legs finished so far; later legs are usually shorter
+        (the fleet learns), so it errs on the long side.
+        """
+        c = self.config
+        elapsed = time.monotonic() - self._t0
+        agents = []
+        legs_done = steps = 0
+        for k in range(c.agents):
+            p = self.progress.get(k)
+            if p is None:
+                agents.append({"agent": k, "state": "starting"})
+                continue
+            state = "done" if p.finished else "paused" if p.paused else "running"
+            agents.append({"agent": k, "state": state, "leg": min(p.legs_done + 1, p.trials),
+                           "trials": p.trials, "leg_steps": p.leg_steps,
+                           "steps": p.total_steps})
+            legs_done += min(p.legs_done, c.trials)
+            steps += p.total_steps
+        total_legs = c.agents * c.trials
+        eta = (elapsed / legs_done * (total_legs - legs_done)) if legs_done else None
+        return {"event": "progress", "elapsed_s": round(elapsed, 1), "legs_done": legs_done,
+                "legs_total": total_legs, "steps": steps,
+                "eta_s": None if eta is None else round(eta, 1), "agents": agents}
+
+    def progress_line(self) -> str:
+        rec = self.progress_record()
+        parts = []
+        for a in rec["agents"]:
+            if a["state"] == "starting":
+                parts.append(f"a{a['agent']}: starting")
+            else:
+                state = a["state"] if a["state"] != "running" else \
+                    f"leg {a['leg']}/{a['trials']}"
+                parts.append(f"a{a['agent']}: {state} {a['leg_steps']} st")
+        eta = "" if rec["eta_s"] is None else f", ~{rec['eta_s']:.0f} s left"
+        return (" | ".join(parts) + f"  [{rec['legs_done']}/{rec['legs_total']} legs, "
+                f"{rec['steps']} steps, {rec['elapsed_s']:.0f} s{eta}]")
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """SIGTERM every child still running, then SIGKILL what did not stop in time."""
+        procs = [p for p in self.agents.values() if p.poll() is None]
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        self._reap(procs, timeout_s)
+        if self.central is not None and self.central.poll() is None:
+            self.central.send_signal(signal.SIGTERM)
+            # A physical central may be inside a world query when told to stop; let it finish
+            # and write its status and journal rather than kill it.
+            self._reap([self.central],
+                       timeout_s if self.config.executor == "grid" else 3 * timeout_s)
+        if self.world is not None and self.world.poll() is None:
+            if self.central is not None and self.central.poll() not in (None, 0):
+                # Central failed (e.g. the world stopped answering): the world's stacks go to
+                # world.log before it is stopped, to say where it was.
+                self.world.send_signal(signal.SIGUSR1)
+            self.world.send_signal(signal.SIGTERM)
+            self._reap([self.world], timeout_s)
+
+    @staticmethod
+    def _reap(procs: list[subprocess.Popen[bytes]], timeout_s: float) -> None:
+        """Wait for ``procs``; one that did not stop in time first writes every thread's stack
+        to its log (SIGUSR1, :func:`fleet.wire.session.stop_on_signals`), then is killed."""
+        deadline = time.monotonic() + timeout_s
+        for p in procs:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                args = [str(a) for a in p.args]  # type: ignore[union-attr]
+                what = args[args.index("fleet.cli") + 1] if "fleet.cli" in args else "?"
+                print(f"dynafleet run: {what} (pid {p.pid}) did not stop in {timeout_s:.0f} s; "
+                      f"its threads' stacks are in its log; killed", file=sys.stderr, flush=True)
+                try:
+                    p.send_signal(signal.SIGUSR1)
+                    p.wait(1.0)
+                except (subprocess.TimeoutExpired, ProcessLookupError):
+                    pass
+                p.kill()
+                p.wait(5.0)
+
+    def close(self) -> None:
+        try:
+            self.stop()
+        finally:
+            undeclare_all(*self._decls)
+            self._decls.clear()
+            if self.session is not None:
+                self.session.close()
+                self.session = None
+            for log in self._logs:
+                log.close()
+            self._logs.clear()
+
+    # -- results ----------------------------------------------------------------------------
+    def read_result(self, k: int) -> dict[str, Any] | None:
+        try:
+            return dict(json.loads(self.result_path(k).read_text(encoding="utf-8")))
+        except (FileNotFoundError, ValueError):
+            return None
+
+    def collect(self, wall_s: float) -> dict[str, Any]:
+        """Write legs.csv and summary.json from the agents' result files; the summary."""
+        from fleet import results
+
+        c = self.config
+        maze = load_maze(c.maze)
+        rows: list[dict[str, Any]] = []
+        label = self.label
+        totals: dict[str, int] = {}
+        finished = 0
+        for k in range(c.agents):
+            res = self.read_result(k)
+            if res is None:
+                continue
+            finished += int(bool(res["finished"]))
+            legs = [LegStats.from_counts(d) for d in res["legs"]]
+            d = shortest_path_length(maze, maze.starts[k])
+            rows += results.leg_rows(label, c.agents, c.run, k, legs, d, d)
+            for name, v in res["counters"].items():
+                totals[name] = totals.get(name, 0) + int(v)
+        results.write_legs_csv(self.path("legs.csv"), rows)
+        lc = c.learner()
+        summary = results.run_summary(rows, c.trials, lc, c.agents, label, {"loss": c.loss})
+        steps = sum(int(r["steps"]) for r in rows)
+        central: dict[str, Any] = {}
+        try:
+            central = json.loads(self.path("central.json").read_text(encoding="utf-8"))
+        except (FileNotFoundError, ValueError):
+            pass
+        summary.update({
+            "format": 1, "config": label, "maze": str(c.maze), "executor": c.executor,
+            "seed": c.seed, "runs": 1, "max_decisions_per_leg": c.max_decisions_per_leg,
+            "loss": c.loss, "step_loss": c.step_loss, "preset": c.preset,
+            "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
+            "real_steps_per_s": steps / wall_s if wall_s > 0 else None,
+            "agent_counters": totals, "central_counters": central.get("counters", {}),
+            "learner": lc.to_dict(),
+        })
+        results.write_summary(self.path("summary.json"), summary)
+        if c.executor == "physical":  # seed1 Figure 3 from central's last recorded picture
+            from fleet import plots
+
+            try:
+                plots.camera_overlay_from_record(self.path("camera"))
+            except (OSError, ValueError) as exc:  # a figure is never worth the results
+                print(f"dynafleet run: could not draw the camera overlay: {exc}",
+                      file=sys.stderr, flush=True)
+        return summary

@@ -90,7 +90,7 @@ class CentralNode:
             raise m.Rejected("malformed", "query without payload")
         return bytes(p.to_bytes())
 
-    def _decode_keyed(self, query: Any, expect: type) -> m.Message:
+    def _decode_keyed(self, query: Any, expect: type[m.Message]) -> m.Message:
         k = m.agent_of_key(str(query.key_expr))
         if k is None or k >= self.service.n_agents:
             raise m.Rejected("unknown_sender", str(query.key_expr))

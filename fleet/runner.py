@@ -38,6 +38,7 @@ from fleet.core.maze import MazeError, load_maze, shortest_path_length
 from fleet.options import write_config
 from fleet.results import slug
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
 from fleet.wire.session import (
     PARENT_ENV,
     LossSpec,
@@ -227,8 +228,8 @@ class Fleet:
 
         def on_picture(sample: Any) -> None:  # decode and store only: no zenoh calls here
             try:
-                _, _, jpeg = m.decode_view_camera(bytes(sample.payload.to_bytes()))
-                live.state.set_camera(jpeg)
+                picture = m.decode(bytes(sample.payload.to_bytes()), vm.CameraPicture)
+                live.state.set_camera(picture.jpeg)
             except (m.Rejected, ValueError):
                 self.rejections.count("camera_frame")
 

@@ -2,7 +2,7 @@
 
 The process owns one :class:`simworld.world.World` built from the maze (robots on the maze's
 starts; central is never given the maze) and serves it on the fleet's ``world`` keys
-(:mod:`fleet.wire.messages`):
+(:mod:`fleet.wire.world_messages`):
 
 - ``world/info`` (queryable): robots, grid, cell size, camera pose and lens, fiducials, sim time;
 - ``world/step`` (queryable, **lock-step**): apply the wheel commands in the query, then either
@@ -34,6 +34,7 @@ from typing import Any
 from fleet.core.geometry import GridFrame
 from fleet.core.robot import MAX_ROBOTS
 from fleet.wire import messages as m
+from fleet.wire import world_messages as wm
 from fleet.wire.session import NetConfig
 
 
@@ -68,8 +69,8 @@ class WorldConfig:
         if not (math.isfinite(self.speed) and 0.0 <= self.speed <= 1000.0):
             raise ValueError(f"speed must be in [0, 1000], got {self.speed}")
         w, h = self.image_size
-        if not (16 <= w <= m.MAX_IMAGE_SIDE and 16 <= h <= m.MAX_IMAGE_SIDE):
-            raise ValueError(f"image must be between 16x16 and {m.MAX_IMAGE_SIDE} a side")
+        if not (16 <= w <= wm.MAX_IMAGE_SIDE and 16 <= h <= wm.MAX_IMAGE_SIDE):
+            raise ValueError(f"image must be between 16x16 and {wm.MAX_IMAGE_SIDE} a side")
         if not (math.isfinite(self.cell_size_m) and 0.01 <= self.cell_size_m <= 10.0):
             raise ValueError(f"cell_size_m must be in [0.01, 10], got {self.cell_size_m}")
 
@@ -117,16 +118,13 @@ class WorldNode:
 
     def _make_info(self) -> bytes:
         w = self.world
-        cam = asdict(w.camera)
-        for k in ("eye_m", "target_m", "up"):
-            cam[k] = list(cam[k])
         rows, cols = w.grid_shape
-        return m.encode_world_info({
-            "n_robots": self.n, "rows": rows, "cols": cols,
-            "cell_size_m": float(w.frame.cell_size_m), "camera_hz": self.config.camera_hz,
-            "physics_dt_s": float(w.physics_dt_s),
-            "time": float(w.sim_time_s), "camera": cam,
-            "fiducials": [[float(x), float(y)] for x, y in w.fiducials_ground()]})
+        return m.encode(wm.WorldInfo(
+            seq=0, n_robots=self.n, rows=rows, cols=cols,
+            cell_size_m=float(w.frame.cell_size_m), camera_hz=self.config.camera_hz,
+            physics_dt_s=float(w.physics_dt_s),
+            t_s=float(w.sim_time_s), camera=wm.CameraWire(**asdict(w.camera)),
+            fiducials=[[float(x), float(y)] for x, y in w.fiducials_ground()]))
 
     # -- callbacks: short work under the lock, reply, always drop the query ---------------------
     def _on_info(self, query: Any) -> None:
@@ -158,7 +156,7 @@ class WorldNode:
             p = query.payload
             if p is None:
                 raise m.Rejected("malformed", "query without payload")
-            req = m.decode_world_step(bytes(p.to_bytes()), self.n)
+            req = m.decode(bytes(p.to_bytes()), wm.WorldStep, agents=self.n)
             if self._last is not None and self._last[0] == req.seq:
                 query.reply(query.key_expr, self._last[1])  # a retry: never step twice
                 self.replayed += 1
@@ -177,10 +175,10 @@ class WorldNode:
                 poses = self.world.ground_truth()
                 self._seq += 1
                 seq = self._seq
-            out = m.encode_world_state(req.seq, t, poses, frame)
+            out = m.encode(wm.WorldState(req.seq, t, poses.tolist(), frame or b""))
             self._last = (req.seq, out)
             query.reply(query.key_expr, out)
-            self._poses_pub.put(m.encode_poses(seq, t, poses))
+            self._poses_pub.put(m.encode(wm.Poses(seq, t, poses.tolist())))
             if frame is not None:
                 self._frames_pub.put(frame)
         except m.Rejected as exc:
@@ -194,11 +192,11 @@ class WorldNode:
     def _render_locked(self) -> bytes:
         img = self.world.render()
         self.frames += 1
-        return m.encode_frame(self.frames, self.world.sim_time_s, img)
+        return m.encode(wm.Frame(self.frames, self.world.sim_time_s, img))
 
     def _on_wheels(self, sample: Any) -> None:
         try:
-            wheels = m.decode_wheels(bytes(sample.payload.to_bytes()), self.n)
+            wheels = m.decode(bytes(sample.payload.to_bytes()), wm.Wheels, agents=self.n).wheels
             with self.lock:
                 self._apply(wheels)
         except m.Rejected as exc:
@@ -217,7 +215,7 @@ class WorldNode:
             self._seq += 1
             seq = self._seq
         self._frames_pub.put(frame)
-        self._poses_pub.put(m.encode_poses(seq, t, poses))
+        self._poses_pub.put(m.encode(wm.Poses(seq, t, poses.tolist())))
 
     def close(self) -> None:
         for d in [*self._decls, self._frames_pub, self._poses_pub, self._token]:

@@ -30,6 +30,8 @@ from fleet.core.agents import DynaAgent, make_agent
 from fleet.core.learner import PRESETS, agent_rng
 from fleet.core.maze import load_maze
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
+from fleet.wire import world_messages as wm
 from fleet.wire.session import (
     NetConfig,
     build_config,
@@ -166,9 +168,9 @@ def _view(k: int, seq: int, shape: tuple[int, int], fill: float = 1.0, **raw: An
     rows, cols = shape
     model = np.ones(shape, np.uint8)
     model[0, 0] = 2
-    v = m.AgentView(k, seq, 0, 0, (1, 1), (-1, -1), model,
-                    np.full((rows, cols, 4), fill, np.float32), np.full(shape, 0.5, np.float32))
-    data = m.encode_view(v)
+    v = vm.AgentView(k, seq, 0, 0, (1, 1), (-1, -1), model,
+                     np.full((rows, cols, 4), fill, np.float32), np.full(shape, 0.5, np.float32))
+    data = m.encode(v)
     if not raw:
         return data
     d = msgpack.unpackb(data, raw=False)
@@ -202,7 +204,7 @@ def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> No
             before = src.views[0]
             rng = np.random.default_rng(7)
             bad = hostile_payloads(shape, victim=0, impostor=1, rng=rng)
-            bad += [b"\x00" * (m.MAX_VIEW_BYTES + 1),
+            bad += [b"\x00" * (vm.MAX_VIEW_BYTES + 1),
                     _view(1, 200, shape, fill=-5.0),  # agent 1's view on agent 0's key
                     _view(0, 201, (shape[0] + 1, shape[1])),  # another grid
                     _view(0, 202, shape, cell=[shape[0], 0]),  # off the grid
@@ -216,7 +218,7 @@ def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> No
                     _view(0, 208, shape, rows=100, cols=100),
                     _view(0, 209, shape, s=37), _view(0, 210, shape, v=2),
                     _view(0, 211, shape, t="vcam"),
-                    m.encode_view_camera(1, 0.0, b"\xff\xd8\xff\xe0jpeg")]  # wrong key
+                    m.encode(vm.CameraPicture(1, 0.0, b"\xff\xd8\xff\xe0jpeg"))]  # wrong key
             for p in bad:
                 s_bad.put(m.key_view(cfg.fleet, 0), p, congestion_control=block)
             s_bad.put(m.key_view(cfg.fleet, 37), _view(1, 300, shape), congestion_control=block)
@@ -236,14 +238,14 @@ def test_live_view_drops_hostile_views_and_camera_pictures(tmp_path: Path) -> No
             assert float(doc["agents"][0]["w"].max()) == 1.0
             assert float(doc["agents"][1]["w"].max()) == 2.0
             # Central's camera picture: garbage counted by the runner, never shown.
-            cam_bad = bad[:12] + [m.encode_view_camera(1, 0.0, b"GIF89a..."),
-                                  m.encode_view_camera(2, float("nan"), b"\xff\xd8\xff"),
-                                  m.encode_frame(1, 0.0, np.zeros((20, 20, 3), np.uint8)),
+            cam_bad = bad[:12] + [m.encode(vm.CameraPicture(1, 0.0, b"GIF89a...")),
+                                  m.encode(vm.CameraPicture(2, float("nan"), b"\xff\xd8\xff")),
+                                  m.encode(wm.Frame(1, 0.0, np.zeros((20, 20, 3), np.uint8))),
                                   good]
             for p in cam_bad:
                 s_bad.put(m.key_view_camera(cfg.fleet), p, congestion_control=block)
             jpeg = jpeg_from_rgb(np.zeros((30, 40, 3), np.uint8))
-            s_bad.put(m.key_view_camera(cfg.fleet), m.encode_view_camera(3, 1.0, jpeg),
+            s_bad.put(m.key_view_camera(cfg.fleet), m.encode(vm.CameraPicture(3, 1.0, jpeg)),
                       congestion_control=block)
             wait_until(lambda: live.state.camera() is not None, 60, "the valid picture")
             assert live.state.camera() == jpeg and live.state.camera_seq == 1

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
+from fleet.wire import world_messages as wm
 
 SHAPE = (5, 4)
 
@@ -139,38 +141,38 @@ def test_bad_agent_id_in_key() -> None:
 
 # -- the live view's messages (issue 5) ------------------------------------------------------
 
-def _view(rows: int = 5, cols: int = 4, sender: int = 1, seq: int = 9) -> m.AgentView:
+def _view(rows: int = 5, cols: int = 4, sender: int = 1, seq: int = 9) -> vm.AgentView:
     rng = np.random.default_rng(5)
     model = rng.integers(0, 3, (rows, cols)).astype(np.uint8)
     w = rng.normal(size=(rows, cols, 4)).astype(np.float32) * 3
     e = rng.random((rows, cols)).astype(np.float32)
-    return m.AgentView(sender, seq, 3, 1, (2, 1), (4, 3), model, w, e)
+    return vm.AgentView(sender, seq, 3, 1, (2, 1), (4, 3), model, w, e)
 
 
 def test_agent_view_round_trip_and_size() -> None:
     v = _view()
-    out = m.decode_view(m.encode_view(v), SHAPE, agents=2)
+    out = m.decode(m.encode(v), vm.AgentView, shape=SHAPE, agents=2)
     assert (out.sender, out.seq, out.legs_done, out.direction, out.cell, out.goal) == (
         1, 9, 3, 1, (2, 1), (4, 3))
     assert np.array_equal(out.model, v.model) and out.model.dtype == np.uint8
     assert out.w.shape == (5, 4, 4) and out.w.dtype == np.float32
     assert np.allclose(out.w, v.w, atol=0.01) and np.allclose(out.E, v.E, atol=0.001)
     # A 40x40 maze fits comfortably; the grid limit is checked on both sides.
-    big = m.encode_view(_view(40, 40))
-    assert len(big) < m.MAX_VIEW_BYTES / 2
-    assert m.decode_view(big, (40, 40)).shape == (40, 40)
+    big = m.encode(_view(40, 40))
+    assert len(big) < vm.MAX_VIEW_BYTES / 2
+    assert m.decode(big, vm.AgentView, shape=(40, 40)).shape == (40, 40)
     with pytest.raises(ValueError, match="cells"):
-        m.encode_view(_view(100, 100))
+        m.encode(_view(100, 100))
     # Non-finite or huge floats are clipped by the sender, never sent as such.
     w = v.w.copy()
     w[0, 0, 0], w[0, 0, 1] = math.nan, 1e30
-    out = m.decode_view(m.encode_view(m.AgentView(1, 1, 0, 0, (0, 0), (-1, -1), v.model, w,
-                                                  v.E)), SHAPE, agents=2)
+    out = m.decode(m.encode(vm.AgentView(1, 1, 0, 0, (0, 0), (-1, -1), v.model, w, v.E)),
+                   vm.AgentView, shape=SHAPE, agents=2)
     assert np.isfinite(out.w).all() and out.goal == (-1, -1)
 
 
 def _raw_view(**fields: object) -> bytes:
-    d = msgpack.unpackb(m.encode_view(_view()), raw=False)
+    d = msgpack.unpackb(m.encode(_view()), raw=False)
     d.update(fields)
     return msgpack.packb({k: v for k, v in d.items() if v is not ...}, use_bin_type=True)
 
@@ -178,11 +180,11 @@ def _raw_view(**fields: object) -> bytes:
 BAD_VIEWS = {
     "random_bytes": (bytes(np.random.default_rng(0).integers(0, 256, 64, dtype=np.uint8)),
                      {"malformed", "not_a_map", "version"}),
-    "truncated": (m.encode_view(_view())[:-7], {"malformed"}),
-    "oversized": (b"\x00" * (m.MAX_VIEW_BYTES + 1), {"too_large"}),
+    "truncated": (m.encode(_view())[:-7], {"malformed"}),
+    "oversized": (b"\x00" * (vm.MAX_VIEW_BYTES + 1), {"too_large"}),
     "wrong_version": (_raw_view(v=2), {"version"}),
     "a_value_message": (m.encode(GOOD[9]), {"wrong_type"}),
-    "other_grid": (m.encode_view(_view(6, 4)), {"out_of_range"}),
+    "other_grid": (m.encode(_view(6, 4)), {"out_of_range"}),
     "too_many_cells": (_raw_view(rows=100, cols=100), {"too_large"}),
     "sender_out_of_fleet": (_raw_view(s=5), {"out_of_range"}),
     "central_as_sender": (_raw_view(s=m.CENTRAL_ID), {"out_of_range"}),
@@ -205,20 +207,20 @@ BAD_VIEWS = {
 def test_bad_agent_views_are_named(name: str) -> None:
     data, reasons = BAD_VIEWS[name]
     with pytest.raises(m.Rejected) as info:
-        m.decode_view(data, SHAPE, agents=2)
+        m.decode(data, vm.AgentView, shape=SHAPE, agents=2)
     assert info.value.reason in reasons
     assert info.value.reason in m.REASONS
 
 
 def test_fuzzed_agent_views_never_raise_anything_but_rejected() -> None:
     rng = np.random.default_rng(2)
-    seed = m.encode_view(_view())
+    seed = m.encode(_view())
     for _ in range(1500):
         data = bytearray(seed)
         for _ in range(int(rng.integers(1, 4))):
             data[int(rng.integers(0, len(data)))] = int(rng.integers(0, 256))
         try:
-            v = m.decode_view(bytes(data), SHAPE, agents=2)
+            v = m.decode(bytes(data), vm.AgentView, shape=SHAPE, agents=2)
         except m.Rejected:
             continue
         assert np.isfinite(v.w).all() and np.isfinite(v.E).all() and v.model.max() <= 2
@@ -226,15 +228,16 @@ def test_fuzzed_agent_views_never_raise_anything_but_rejected() -> None:
 
 def test_view_camera_round_trip_and_rejections() -> None:
     jpeg = b"\xff\xd8\xff\xe0" + b"x" * 100
-    assert m.decode_view_camera(m.encode_view_camera(7, 1.5, jpeg)) == (7, 1.5, jpeg)
-    for data, reason in [(m.encode_view_camera(1, 0.0, b"PNG....."), "bad_field"),
-                         (m.encode_view_camera(1, math.nan, jpeg), "non_finite"),
-                         (b"\x00" * (m.MAX_VIEW_CAMERA_BYTES + 1), "too_large"),
-                         (m.encode_frame(1, 0.0, np.zeros((20, 20, 3), np.uint8)),
+    pic = vm.CameraPicture(7, 1.5, jpeg)
+    assert m.decode(m.encode(pic), vm.CameraPicture) == pic
+    for data, reason in [(m.encode(vm.CameraPicture(1, 0.0, b"PNG.....")), "bad_field"),
+                         (m.encode(vm.CameraPicture(1, math.nan, jpeg)), "non_finite"),
+                         (b"\x00" * (vm.MAX_VIEW_CAMERA_BYTES + 1), "too_large"),
+                         (m.encode(wm.Frame(1, 0.0, np.zeros((20, 20, 3), np.uint8))),
                           "wrong_type"),
                          (msgpack.packb([1, 2]), "not_a_map")]:
         with pytest.raises(m.Rejected) as info:
-            m.decode_view_camera(data)
+            m.decode(data, vm.CameraPicture)
         assert info.value.reason == reason
 
 

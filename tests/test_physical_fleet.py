@@ -26,6 +26,7 @@ from fleet.core.learner import PRESETS
 from fleet.core.maze import load_maze
 from fleet.core.sim import run_fleet
 from fleet.wire import messages as m
+from fleet.wire import world_messages as wm
 from fleet.wire.queries import send_estop
 
 REPO = Path(__file__).resolve().parent.parent
@@ -104,7 +105,8 @@ class _Poses:
 
     def __call__(self, sample: Any) -> None:
         try:
-            t, poses = m.decode_poses(bytes(sample.payload.to_bytes()))
+            msg = m.decode(bytes(sample.payload.to_bytes()), wm.Poses)
+            t, poses = msg.t_s, msg.poses
         except m.Rejected:
             self.bad += 1
             return
@@ -164,22 +166,23 @@ def test_stop_halts_robots_and_release_lets_them_finish(tmp_path: Path) -> None:
 def test_world_and_central_reject_bad_input(tmp_path: Path) -> None:
     """Bad world messages are counted and dropped (DESIGN §8)."""
     with pytest.raises(m.Rejected, match="out_of_range"):
-        m.decode_world_step(m.encode_world_step(1, "step", 99.0, []), 1)
+        m.decode(m.encode(wm.WorldStep(1, "step", 99.0, [])), wm.WorldStep, agents=1)
     with pytest.raises(m.Rejected, match="out_of_range"):
-        m.decode_world_step(m.encode_world_step(1, "step", 0.1, [(3, 1.0, 1.0)]), 1)
+        m.decode(m.encode(wm.WorldStep(1, "step", 0.1, [(3, 1.0, 1.0)])), wm.WorldStep, agents=1)
     with pytest.raises(m.Rejected, match="non_finite"):
-        m.decode_wheels(m.encode_wheels(1, [(0, float("nan"), 1.0)]), 1)
+        m.decode(m.encode(wm.Wheels(1, [(0, float("nan"), 1.0)])), wm.Wheels, agents=1)
     with pytest.raises(m.Rejected, match="malformed"):
-        m.decode_frame(m.encode_frame(1, 0.0, np.zeros((20, 20, 3), np.uint8))[:-5])
+        m.decode(m.encode(wm.Frame(1, 0.0, np.zeros((20, 20, 3), np.uint8)))[:-5], wm.Frame)
     with pytest.raises(m.Rejected, match="out_of_range"):
-        m.decode_frame(m.encode_frame(1, 0.0, np.zeros((20, 20, 3), np.uint8)), (20, 30))
+        m.decode(m.encode(wm.Frame(1, 0.0, np.zeros((20, 20, 3), np.uint8))), wm.Frame,
+                 shape=(20, 30))
     img = np.arange(20 * 30 * 3, dtype=np.uint8).reshape(20, 30, 3)
-    _, t, got = m.decode_frame(m.encode_frame(4, 1.5, img), (20, 30))
-    assert t == 1.5 and np.array_equal(got, img)
+    frame = m.decode(m.encode(wm.Frame(4, 1.5, img)), wm.Frame, shape=(20, 30))
+    assert frame.t_s == 1.5 and np.array_equal(frame.image, img)
     with pytest.raises(m.Rejected, match="bad_field"):
         m.decode(m.encode(m.EStop(m.CENTRAL_ID, 1, True, "")), m.EStop)
     with pytest.raises(m.Rejected, match="version"):
-        m.decode_poses(b"\x81\xa1v\x07")
+        m.decode(b"\x81\xa1v\x07", wm.Poses)
 
 
 def test_central_physical_needs_agents_and_stop_without_central_fails(

@@ -34,6 +34,7 @@ from fleet.view.live import (
     parse_address,
 )
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
 
 REPO = Path(__file__).resolve().parents[1]
 MAZE = REPO / "mazes" / "two_robot.maze"
@@ -333,7 +334,7 @@ def view_msg(k: int, seq: int, shape: tuple[int, int] = (8, 10), cell: tuple[int
     w[0, :, 1] = fill  # RIGHT along the top row
     e = np.zeros(shape, np.float32)
     e[0, :] = np.linspace(0.1, 1.0, cols)
-    return m.encode_view(m.AgentView(k, seq, 1, 1, cell, goal, model, w, e))
+    return m.encode(vm.AgentView(k, seq, 1, 1, cell, goal, model, w, e))
 
 
 def test_zenoh_source_shows_the_agents_tables() -> None:
@@ -350,7 +351,7 @@ def test_zenoh_source_shows_the_agents_tables() -> None:
         (m.key_view("f3", 0), view_msg(0, 8, cell=(0, 9), goal=(9, 9))),  # goal off the grid
         (m.key_view("f3", 5), view_msg(5, 9)),  # not in the fleet
         (m.key_view("f3", 0), view_msg(0, 10)[: 200]),  # truncated
-        (m.key_view("f3", 0), b"\x00" * (m.MAX_VIEW_BYTES + 1)),
+        (m.key_view("f3", 0), b"\x00" * (vm.MAX_VIEW_BYTES + 1)),
     ]
     for key, data in bad:
         src.on_view(FakeSample(key, data))
@@ -560,9 +561,10 @@ def test_camera_feed_draws_grid_and_poses_and_only_when_watched() -> None:
             sub.undeclare()
             feed.close()
         assert feed.errors == 0 and feed.published == 2
-        seqs = [m.decode_view_camera(g)[0] for g in got]
+        seqs = [m.decode(g, vm.CameraPicture).seq for g in got]
         assert seqs == [1, 2]
-        _, t_s, jpeg = m.decode_view_camera(got[-1])
+        pic = m.decode(got[-1], vm.CameraPicture)
+        t_s, jpeg = pic.t_s, pic.jpeg
         assert t_s == pytest.approx(ex.sim_time_s)
         shape, yellow, red = _yellow_and_red(jpeg)
         assert shape[0] >= 360  # upscaled for legibility, like the recorded frames

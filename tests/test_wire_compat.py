@@ -1,8 +1,10 @@
-"""Byte compatibility of the wire format (DESIGN §8): one message of every kind, its bytes as
-hex, as ``encode``, ``encode_frame``, ``encode_wheels``, ``encode_world_step``,
-``encode_world_state``, ``encode_poses``, ``encode_world_info``, ``encode_view`` and
-``encode_view_camera`` give them today, and what decoding them gives. Any new codec must give the
-same bytes, so processes of an older and a newer build read each other.
+"""Byte compatibility of the wire codec (DESIGN §8): every message encodes to exactly the bytes
+the implementation before the field-spec codec produced, and decodes back to the same values.
+
+The hex strings were captured from that implementation (its ``encode``, ``encode_frame``,
+``encode_wheels``, ``encode_world_step``, ``encode_world_state``, ``encode_poses``,
+``encode_world_info``, ``encode_view`` and ``encode_view_camera``) with the values below; a
+process of an older build therefore reads what a newer one sends, and the other way round.
 """
 
 from __future__ import annotations
@@ -13,6 +15,9 @@ import numpy as np
 import pytest
 
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
+from fleet.wire import world_messages as wm
+from fleet.wire.codec import message_types
 
 GOLDEN = {
     "hello_default": "86a17601a174a568656c6c6fa17300a17100a6726573756d65c2a463656c6c92ffff",
@@ -142,93 +147,70 @@ C = m.CENTRAL_ID
 IMG = (np.arange(16 * 20 * 3) % 251).astype(np.uint8).reshape(16, 20, 3)
 FRAME = bytes.fromhex(GOLDEN["frame"])
 POSES = [[0.1, 0.2, 0.3], [1.0, -2.0, 3.14159]]
-CAMERA = {"eye_m": (0.5, 0.5, 2.0), "target_m": (0.5, 0.5, 0.0), "up": (0.0, 1.0, 0.0),
-          "fov_y_deg": 60.0, "width_px": 240, "height_px": 180, "near_m": 0.05, "far_m": 10.0}
-INFO = {"n_robots": 2, "rows": 5, "cols": 4, "cell_size_m": 0.25, "camera_hz": 10.0,
-        "physics_dt_s": 1 / 240, "time": 0.0, "camera": CAMERA,
-        "fiducials": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.25], [0.0, 1.25]]}
+CAMERA = wm.CameraWire((0.5, 0.5, 2.0), (0.5, 0.5, 0.0), (0.0, 1.0, 0.0), 60.0, 240, 180, 0.05,
+                       10.0)
 MODEL = np.array([[0, 1, 2], [1, 1, 0]], np.uint8)
 W = (np.arange(24, dtype=np.float32).reshape(2, 3, 4) - 12) * 0.5  # exact in float16
 E = np.array([[0.0, 0.25, 0.5], [1.0, -1.5, 2.0]], np.float32)
-VIEW = m.AgentView(1, 9, 3, 1, (1, 2), (0, 2), MODEL, W, E)
-VIEW0 = m.AgentView(0, 10, 0, 0, (0, 0), (-1, -1), MODEL, W, E)
-JPEG = b"\xff\xd8\xff\xe0" + bytes(range(40))
 
-FLEET: dict[str, Any] = {
-    "hello_default": m.Hello(0, 0),
-    "hello_resume": m.Hello(1, 7, True, (2, 3)),
-    "assign": m.Assign(C, 0, 1, 5, 4, (0, 0), (1, 0), 12, 2),
-    "step_request": m.StepRequest(1, 3, (4, 3), 2),
-    "step_reply_ok": m.StepReply(C, 3, 1, 0, (3, 3), True, 2, False),
-    "step_reply_stale": m.StepReply(C, 3, 1, 2, (3, 3), False, 0, True, "stale", 9),
-    "estop": m.EStop(C, 17, True, "operator"),
-    "leave": m.Leave(1, 9),
-    "ack": m.Ack(C, 9, 1),
-    "discovery": m.DiscoveryMsg(0, 11, (2, 1), 1),
-    "value": m.ValueMsg(0, 12, (0, 0), 1, -3.25),
-    "progress": m.Progress(1, 4, 2, 8, 5, 40, 45, (1, 1), False, True,
-                           {"coop_sent": 3, "rejected": 0}),
-    "status_request": m.StatusRequest(C, 0),
-    "status": m.Status(C, 3, {0: {"cell": [1, 2], "executed": 5, "joined": True},
-                              1: {"cell": [0, 0], "executed": 0}},
-                       {"executed": 5, "rejected": 1}),
+#: name -> (message, decode keywords)
+MESSAGES: dict[str, tuple[Any, dict[str, Any]]] = {
+    "hello_default": (m.Hello(0, 0), {}),
+    "hello_resume": (m.Hello(1, 7, True, (2, 3)), {}),
+    "assign": (m.Assign(C, 0, 1, 5, 4, (0, 0), (1, 0), 12, 2), {}),
+    "step_request": (m.StepRequest(1, 3, (4, 3), 2), {}),
+    "step_reply_ok": (m.StepReply(C, 3, 1, 0, (3, 3), True, 2, False), {}),
+    "step_reply_stale": (m.StepReply(C, 3, 1, 2, (3, 3), False, 0, True, "stale", 9), {}),
+    "estop": (m.EStop(C, 17, True, "operator"), {}),
+    "leave": (m.Leave(1, 9), {}),
+    "ack": (m.Ack(C, 9, 1), {}),
+    "discovery": (m.DiscoveryMsg(0, 11, (2, 1), 1), {}),
+    "value": (m.ValueMsg(0, 12, (0, 0), 1, -3.25), {}),
+    "progress": (m.Progress(1, 4, 2, 8, 5, 40, 45, (1, 1), False, True,
+                            {"coop_sent": 3, "rejected": 0}), {}),
+    "status_request": (m.StatusRequest(C, 0), {}),
+    "status": (m.Status(C, 3, {0: {"cell": [1, 2], "executed": 5, "joined": True},
+                               1: {"cell": [0, 0], "executed": 0}},
+                        {"executed": 5, "rejected": 1}), {}),
+    "frame": (wm.Frame(4, 1.5, IMG), {"shape": (16, 20)}),
+    "wheels": (wm.Wheels(2, [(0, 1.5, -2.0), (1, 0.0, 3.0)]), {"agents": 2}),
+    "world_step": (wm.WorldStep(5, "step", 0.25, [(1, 2.0, 2.5)]), {"agents": 2}),
+    "world_step_lift": (wm.WorldStep(6, "render", 0.0, [], (0, 1)), {"agents": 2}),
+    "world_state": (wm.WorldState(5, 2.75, POSES, FRAME), {"agents": 2}),
+    "world_state_no_frame": (wm.WorldState(6, 3.0, POSES), {"agents": 2}),
+    "poses": (wm.Poses(8, 2.75, POSES), {}),
+    "world_info": (wm.WorldInfo(0, 2, 5, 4, 0.25, 10.0, 1 / 240, 0.0, CAMERA,
+                                [[0.0, 0.0], [1.0, 0.0], [1.0, 1.25], [0.0, 1.25]]), {}),
+    "view": (vm.AgentView(1, 9, 3, 1, (1, 2), (0, 2), MODEL, W, E), {"shape": (2, 3),
+                                                                   "agents": 2}),
+    "view_no_goal": (vm.AgentView(0, 10, 0, 0, (0, 0), (-1, -1), MODEL, W, E), {}),
+    "vcam": (vm.CameraPicture(7, 1.5, b"\xff\xd8\xff\xe0" + bytes(range(40))), {}),
 }
-
-#: name -> (bytes as encoded today, what decoding them gives)
-OTHERS: dict[str, tuple[Any, Any]] = {
-    "frame": (lambda: m.encode_frame(4, 1.5, IMG),
-              lambda d: _same_frame(m.decode_frame(d, (16, 20)))),
-    "wheels": (lambda: m.encode_wheels(2, [(0, 1.5, -2.0), (1, 0.0, 3.0)]),
-               lambda d: m.decode_wheels(d, 2) == [(0, 1.5, -2.0), (1, 0.0, 3.0)]),
-    "world_step": (lambda: m.encode_world_step(5, "step", 0.25, [(1, 2.0, 2.5)]),
-                   lambda d: m.decode_world_step(d, 2) == m.WorldStep(5, "step", 0.25,
-                                                                      [(1, 2.0, 2.5)])),
-    "world_step_lift": (lambda: m.encode_world_step(6, "render", 0.0, [], (0, 1)),
-                        lambda d: m.decode_world_step(d, 2) == m.WorldStep(6, "render", 0.0,
-                                                                           [], (0, 1))),
-    "world_state": (lambda: m.encode_world_state(5, 2.75, np.array(POSES), FRAME),
-                    lambda d: m.decode_world_state(d, 2) == (2.75, POSES, FRAME)),
-    "world_state_no_frame": (lambda: m.encode_world_state(6, 3.0, np.array(POSES)),
-                             lambda d: m.decode_world_state(d, 2) == (3.0, POSES, b"")),
-    "poses": (lambda: m.encode_poses(8, 2.75, np.array(POSES)),
-              lambda d: m.decode_poses(d) == (2.75, POSES)),
-    "world_info": (lambda: m.encode_world_info({**INFO, "camera": {
-        k: list(v) if isinstance(v, tuple) else v for k, v in CAMERA.items()}}),
-                   lambda d: m.decode_world_info(d) == INFO),
-    "view": (lambda: m.encode_view(VIEW),
-             lambda d: _same_view(m.decode_view(d, (2, 3), 2), VIEW)),
-    "view_no_goal": (lambda: m.encode_view(VIEW0),
-                     lambda d: _same_view(m.decode_view(d), VIEW0)),
-    "vcam": (lambda: m.encode_view_camera(7, 1.5, JPEG),
-             lambda d: m.decode_view_camera(d) == (7, 1.5, JPEG)),
-}
-
-
-def _same_frame(got: Any) -> bool:
-    seq, t_s, img = got
-    return bool(seq == 4 and t_s == 1.5 and np.array_equal(img, IMG))
-
-
-def _same_view(a: Any, b: Any) -> bool:
-    return ((a.sender, a.seq, a.legs_done, a.direction, a.cell, a.goal)
-            == (b.sender, b.seq, b.legs_done, b.direction, b.cell, b.goal)
-            and all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("model", "w", "E")))
 
 
 def test_every_message_kind_is_covered() -> None:
-    assert set(FLEET) | set(OTHERS) == set(GOLDEN)
+    assert set(MESSAGES) == set(GOLDEN)
+    assert {type(msg) for msg, _ in MESSAGES.values()} == set(message_types().values())
 
 
-@pytest.mark.parametrize("name", list(FLEET))
-def test_fleet_messages(name: str) -> None:
-    msg = FLEET[name]
+@pytest.mark.parametrize("name", list(GOLDEN))
+def test_encode_gives_the_old_bytes(name: str) -> None:
+    msg, _ = MESSAGES[name]
     assert m.encode(msg).hex() == GOLDEN[name]
-    assert m.decode(bytes.fromhex(GOLDEN[name]), type(msg), shape=(5, 4), agents=2,
-                    max_bytes=m.MAX_STATUS_BYTES) == msg
 
 
-@pytest.mark.parametrize("name", list(OTHERS))
-def test_world_and_view_messages(name: str) -> None:
-    enc, dec = OTHERS[name]
-    assert enc().hex() == GOLDEN[name]
-    assert dec(bytes.fromhex(GOLDEN[name]))
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(np.asarray(a), np.asarray(b)))
+    return bool(a == b)
+
+
+@pytest.mark.parametrize("name", list(GOLDEN))
+def test_decode_of_the_old_bytes_gives_the_values(name: str) -> None:
+    msg, kw = MESSAGES[name]
+    out = m.decode(bytes.fromhex(GOLDEN[name]), type(msg), **kw)
+    assert type(out) is type(msg)
+    for f in vars(msg):
+        assert _same(getattr(out, f), getattr(msg, f)), f
+        if isinstance(getattr(msg, f), np.ndarray):
+            assert getattr(out, f).dtype == getattr(msg, f).dtype, f

@@ -23,6 +23,7 @@ import cv2
 
 from central.physical.recorder import annotate_frame
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
 
 
 class CameraFeed:
@@ -93,8 +94,8 @@ class CameraFeed:
             if self.sink is not None:
                 self.sink(jpeg)
             if to_zenoh:
-                self.publisher.put(m.encode_view_camera(self.seq, float(executor.sim_time_s),
-                                                        jpeg))
+                self.publisher.put(m.encode(vm.CameraPicture(
+                    self.seq, float(executor.sim_time_s), jpeg)))
         except Exception as exc:  # a picture is never worth central's loop
             self.errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"[:200]

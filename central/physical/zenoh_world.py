@@ -22,12 +22,14 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 
 from fleet.core.geometry import CameraInfo, GridFrame
 from fleet.wire import messages as m
+from fleet.wire import world_messages as wm
 
 
 class WorldUnavailable(RuntimeError):
@@ -45,14 +47,14 @@ class ZenohWorld:
         self.retries = int(retries)
         self.rejections = m.Rejections()
         info = self._wait_info(wait_s)
-        self.n_robots: int = info["n_robots"]
-        self.grid_shape: tuple[int, int] = (info["rows"], info["cols"])
-        self.frame = GridFrame(info["rows"], info["cols"], info["cell_size_m"])
-        self.camera = CameraInfo(**info["camera"])
-        self.camera_hz: float = info["camera_hz"]
-        self.physics_dt_s: float = info["physics_dt_s"]
-        self._fiducials = np.asarray(info["fiducials"], dtype=float).reshape(-1, 2)
-        self._t: float = info["time"]
+        self.n_robots: int = info.n_robots
+        self.grid_shape: tuple[int, int] = (info.rows, info.cols)
+        self.frame = GridFrame(info.rows, info.cols, info.cell_size_m)
+        self.camera = CameraInfo(**asdict(info.camera))
+        self.camera_hz: float = info.camera_hz
+        self.physics_dt_s: float = info.physics_dt_s
+        self._fiducials = np.asarray(info.fiducials, dtype=float).reshape(-1, 2)
+        self._t: float = info.t_s
         self._truth = np.zeros((self.n_robots, 3))
         self._pending: dict[int, tuple[float, float]] = {}
         self._lift: set[int] = set()
@@ -61,14 +63,14 @@ class ZenohWorld:
         self._seq = 0
         self.queries = 0
 
-    def _wait_info(self, wait_s: float) -> dict[str, Any]:
+    def _wait_info(self, wait_s: float) -> wm.WorldInfo:
         deadline = time.monotonic() + wait_s
         while True:
             for reply in self.session.get(m.key_world_info(self.fleet), timeout=2.0):
                 if reply.ok is None:
                     continue
                 try:
-                    return m.decode_world_info(bytes(reply.ok.payload.to_bytes()))
+                    return m.decode(bytes(reply.ok.payload.to_bytes()), wm.WorldInfo)
                 except m.Rejected as exc:
                     self.rejections.count(exc.reason)
             if time.monotonic() > deadline:
@@ -117,7 +119,7 @@ class ZenohWorld:
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
             raise ValueError(f"dt_s must be finite and >= 0, got {dt_s}")
         n = max(1, round(dt_s / self.physics_dt_s))
-        max_steps = int(m.MAX_STEP_S / self.physics_dt_s)  # a query carries a bounded step
+        max_steps = int(wm.MAX_STEP_S / self.physics_dt_s)  # a query carries a bounded step
         while n > 0:
             if self._steps >= max_steps:
                 self._flush()
@@ -133,7 +135,7 @@ class ZenohWorld:
         """The camera image ``(H, W, 3)`` uint8 at the current sim time (after the queued
         commands and steps, which go with the same query)."""
         frame = self._query("render", self._steps * self.physics_dt_s)
-        _, _, img = m.decode_frame(frame, (self.camera.height_px, self.camera.width_px))
+        img = m.decode(frame, wm.Frame, shape=(self.camera.height_px, self.camera.width_px)).image
         return np.asarray(img)
 
     # ---------------------------------------------------------------- transport
@@ -141,7 +143,7 @@ class ZenohWorld:
     def _query(self, op: str, dt_s: float) -> bytes:
         self._seq += 1
         wheels = [(k, lr[0], lr[1]) for k, lr in self._pending.items() if k not in self._lift]
-        payload = m.encode_world_step(self._seq, op, dt_s, wheels, tuple(sorted(self._lift)))
+        payload = m.encode(wm.WorldStep(self._seq, op, dt_s, wheels, tuple(sorted(self._lift))))
         for _ in range(max(1, self.retries)):
             self.queries += 1
             for reply in self.session.get(m.key_world_step(self.fleet), payload=payload,
@@ -149,18 +151,18 @@ class ZenohWorld:
                 if reply.ok is None:
                     continue
                 try:
-                    t, poses, frame = m.decode_world_state(bytes(reply.ok.payload.to_bytes()),
-                                                           self.n_robots)
+                    state = m.decode(bytes(reply.ok.payload.to_bytes()), wm.WorldState,
+                                     agents=self.n_robots)
                 except m.Rejected as exc:
                     self.rejections.count(exc.reason)
                     continue
                 self._pending.clear()
                 self._lift.clear()  # done: the world has parked them
                 self._steps = 0
-                self._t = t
-                self._truth = np.asarray(poses, dtype=float)
-                if op == "render" and not frame:
+                self._t = state.t_s
+                self._truth = np.asarray(state.poses, dtype=float)
+                if op == "render" and not state.frame:
                     raise WorldUnavailable("the world answered a render without a frame")
-                return frame
+                return state.frame
         raise WorldUnavailable(f"the world did not answer {op!r} (seq {self._seq}) within "
                                f"{self.retries} x {self.query_timeout_s:.0f} s")

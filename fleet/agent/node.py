@@ -36,6 +36,7 @@ from fleet.core.driver import Driver, StepResult
 from fleet.core.grid import on_grid, step_cell
 from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
 from fleet.wire import messages as m
+from fleet.wire import view_messages as vm
 from fleet.wire.checkpoint import read_checkpoint, write_checkpoint
 from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
 
@@ -287,7 +288,7 @@ class AgentNode:
 
         Every ``view_period_s`` (and whenever ``force``d: leg ends, the finish). Telemetry: put
         with congestion control DROP at low priority, and a failed put never stops the agent.
-        A grid beyond :data:`fleet.wire.messages.MAX_VIEW_CELLS` publishes no tables at all.
+        A grid beyond :data:`fleet.wire.view_messages.MAX_VIEW_CELLS` publishes no tables at all.
         """
         a = self.learner
         if a is None or self.view_off:
@@ -301,7 +302,7 @@ class AgentNode:
         goal = a.goal_cell
         self.view_seq += 1
         try:
-            data = m.encode_view(m.AgentView(
+            data = m.encode(vm.AgentView(
                 self.id, self.view_seq, a.legs_done, direction, a.position,
                 goal if goal is not None else (-1, -1), a.world_model(), a.policy(),
                 a.evaluation()[direction]))

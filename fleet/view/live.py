@@ -639,8 +639,10 @@ class ZenohSource:
                 raise m.Rejected("unknown_sender", str(sample.key_expr)[:80])
             given = self._static["shape"]
             shape = (int(given[0]), int(given[1])) if given else None
-            view = m.decode_view(bytes(sample.payload.to_bytes()), shape or self._view_shape,
-                                 agents=n)
+            from fleet.wire.view_messages import AgentView
+
+            view = m.decode(bytes(sample.payload.to_bytes()), AgentView,
+                            shape=shape or self._view_shape, agents=n)
             if view.sender != k:
                 raise m.Rejected("sender_mismatch", f"key says {k}, view says {view.sender}")
         except m.Rejected as exc:

@@ -1,6 +1,6 @@
 """``dynafleet run --view``: the live view of a real distributed fleet (processes + zenoh).
 
-The agents publish their tables (:class:`fleet.wire.messages.AgentView`) and central, with the
+The agents publish their tables (:class:`fleet.wire.view_messages.AgentView`) and central, with the
 physical executor, its annotated camera picture; the runner's view shows both. The browser test
 uses the ``browser`` fixture of ``tests/conftest.py`` (skipped without ``chromium``).
 """

@@ -3,7 +3,7 @@
 :class:`SimSource` is an ``on_round`` callback of :func:`fleet.core.sim.run_fleet` (the
 in-process fleet, every table visible); :class:`ZenohSource` listens to a distributed fleet's
 progress, liveliness, central's status (positions, legs, counters) and each agent's
-:class:`fleet.wire.messages.AgentView` (its tables, a few times a second). Both publish
+:class:`fleet.wire.view_messages.AgentView` (its tables, a few times a second). Both publish
 snapshots of the schema in :mod:`fleet.view.state`; :func:`agent_snapshot` makes one agent's
 record from a learner, :func:`maze_fields` the maze's part.
 """
@@ -20,6 +20,7 @@ import numpy as np
 
 from fleet.view.state import MAX_LEGS_SHOWN, ViewState
 from fleet.wire.session import undeclare_all
+from fleet.wire.view_messages import AgentView
 
 
 def _cell(c: Any) -> list[int] | None:
@@ -139,7 +140,7 @@ class ZenohSource:
     """Feeds a :class:`ViewState` from a distributed fleet over an open zenoh session.
 
     Listens to every agent's ``Progress`` (:func:`fleet.wire.messages.key_progress`) and tables
-    (:class:`fleet.wire.messages.AgentView` on :func:`fleet.wire.messages.key_view`), the
+    (:class:`fleet.wire.view_messages.AgentView` on :func:`fleet.wire.messages.key_view`), the
     agents' and
     central's liveliness tokens, and asks central's status (``query``, by default
     :func:`fleet.wire.queries.query_status`) every ``period_s`` from its own thread. An agent whose
@@ -188,7 +189,7 @@ class ZenohSource:
         self.rejected = 0
         self.rejections = m.Rejections()
         self.views: dict[int, Any] = {}
-        """The latest :class:`fleet.wire.messages.AgentView` of each agent."""
+        """The latest :class:`fleet.wire.view_messages.AgentView` of each agent."""
         self._view_shape: tuple[int, int] | None = None
         self.views_stale = 0
         self._wake = threading.Event()
@@ -235,8 +236,8 @@ class ZenohSource:
                 raise m.Rejected("unknown_sender", str(sample.key_expr)[:80])
             given = self._static["shape"]
             shape = (int(given[0]), int(given[1])) if given else None
-            view = m.decode_view(bytes(sample.payload.to_bytes()), shape or self._view_shape,
-                                 agents=n)
+            view = m.decode(bytes(sample.payload.to_bytes()), AgentView,
+                            shape=shape or self._view_shape, agents=n)
             if view.sender != k:
                 raise m.Rejected("sender_mismatch", f"key says {k}, view says {view.sender}")
         except m.Rejected as exc:

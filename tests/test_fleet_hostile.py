@@ -44,7 +44,7 @@ from fleet.wire.session import (
 
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]  # zenoh sessions and processes
 
 
 def hostile_payloads(shape: tuple[int, int], victim: int, impostor: int,

@@ -40,7 +40,6 @@ from fleet.wire.session import (
 )
 
 Executor = Literal["grid", "physical"]
-Link = Literal["ideal", "radio"]
 
 
 @dataclass(frozen=True)
@@ -62,8 +61,9 @@ class CentralConfig:
     executor: Executor = "grid"
     status_file: Path | None = None
     """Final status written here (JSON) at exit."""
-    link: Link = "ideal"
-    """Physical executor: the radio link model, ``radio`` or ``ideal``."""
+    link: str = "ideal"
+    """Physical executor: ideal, radio (seed1's 1200 bit/s model) or serial:DEVICE[,baud] (that
+    model's frames written on a real serial line, docs/ROBOT_PROTOCOL.md)."""
     camera_hz: float | None = None
     """Physical executor: camera rate (default: the world's)."""
     cruise_wheel_rad_s: float = 16.0
@@ -84,7 +84,13 @@ class CentralConfig:
         if self.executor == "physical" and self.agents is None:
             raise ValueError("the physical executor needs --agents N")
         if self.link not in ("radio", "ideal"):
-            raise ValueError(f"link must be radio or ideal, got {self.link!r}")
+            from fleet.wire.serial_port import parse_serial
+
+            try:
+                parse_serial(self.link)
+            except ValueError as exc:
+                raise ValueError(f"link must be ideal, radio or serial:DEVICE[,baud]: "
+                                 f"{exc}") from None
         if not (0.5 <= self.cruise_wheel_rad_s <= 20.0):
             raise ValueError(f"cruise must be in [0.5, 20] rad/s, got {self.cruise_wheel_rad_s}")
         if not 0.0 <= self.grace_s <= 3600.0:
@@ -125,17 +131,25 @@ def _grid_executor(config: CentralConfig) -> tuple[GridExecutor, int]:
     return ex, agents
 
 
-def _physical_executor(config: CentralConfig, session: Any) -> _Physical:
+def _physical_executor(config: CentralConfig, session: Any, port: Any = None) -> _Physical:
     from central.physical.control import drive_config, max_safe_cruise_rad_s
     from central.physical.executor import PhysicalExecutor
     from central.physical.radio import control_rate_hz
+    from central.physical.serial_link import SerialWheels, is_serial, open_link
     from central.physical.zenoh_world import ZenohWorld
     from fleet.core.robot import WHEEL_RADIUS_M
 
-    src = ZenohWorld(session, config.net.fleet, wait_s=config.world_wait_s)
-    hz = config.camera_hz or src.camera_hz
+    if port is None and is_serial(config.link):
+        port = open_link(config.link)
+    world = ZenohWorld(session, config.net.fleet, wait_s=config.world_wait_s)
+    src: Any = world
+    model = config.link
+    if port is not None:
+        src = SerialWheels(world, port, config.link)
+        model = "radio"  # the model's timing, the frames on the line
+    hz = config.camera_hz or world.camera_hz
     period = 1.0 / hz
-    if config.link == "radio":
+    if model == "radio":
         period = max(period, 1.0 / control_rate_hz(src.n_robots))
     cruise = min(config.cruise_wheel_rad_s,
                  max_safe_cruise_rad_s(src.frame.cell_size_m, period, WHEEL_RADIUS_M))
@@ -144,7 +158,7 @@ def _physical_executor(config: CentralConfig, session: Any) -> _Physical:
               f"command every {period:.3f} s (link {config.link}, {src.n_robots} "
               f"robots): driving at {cruise:.2f} rad/s", flush=True)
     ex = PhysicalExecutor(src, src.n_robots, src.frame.cell_size_m,
-                          rank=rank_for(config.preset, src.n_robots), link=config.link,
+                          rank=rank_for(config.preset, src.n_robots), link=model,
                           camera_rate_hz=hz,
                           controller=drive_config(cruise, period, WHEEL_RADIUS_M))
     return _Physical(ex, hz)
@@ -156,8 +170,18 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
     import zenoh
 
     grid: tuple[GridExecutor, int] | None = None
+    port: Any = None
     if config.executor == "grid":
         grid = _grid_executor(config)  # a bad maze fails before anything is opened
+    elif config.link.startswith("serial:"):
+        from central.physical.serial_link import open_link
+        from fleet.wire.serial_port import SerialLineError
+
+        try:
+            port = open_link(config.link)  # a device missing or busy fails before anything
+        except SerialLineError as exc:
+            print(f"central: error: {exc}", file=sys.stderr, flush=True)
+            return 2
     stop = stop_on_signals(stop, install_signals)
     conf = config.net.client()
     service: StepService | None = None
@@ -169,7 +193,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             if grid is not None:
                 executor, agents = grid
             else:
-                phys = _physical_executor(config, session)
+                phys = _physical_executor(config, session, port)
                 executor, agents = phys.executor, int(config.agents or 0)
             service = StepService(executor, agents, config.journal)
             node = CentralNode(session, config.net.fleet, service, config.grace_s)
@@ -238,6 +262,7 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
             for k in node.sweep(started):
                 print(f"central: agent {k} is gone, its cell is free", flush=True)
         return 0
+    from central.physical.serial_link import LinkCut
     from central.physical.zenoh_world import WorldUnavailable
 
     ex = phys.executor
@@ -252,6 +277,10 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
                 phys.feed.maybe_publish(ex)
         except WorldUnavailable as exc:
             print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
+            return 1
+        except LinkCut as exc:  # the robots' frames stop: they stop within one period
+            print(f"central: {exc}; the robots stop on their own; stopping", file=sys.stderr,
+                  flush=True)
             return 1
         if not busy:
             stop.wait(0.002)

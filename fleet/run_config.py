@@ -87,8 +87,11 @@ class RunConfig:
     """Physical executor: the world's camera image WxH."""
     camera_hz: float = WorldConfig.camera_hz
     """Physical executor: camera rate (simulated time)."""
-    link: Literal["ideal", "radio"] = CentralConfig.link
-    """Physical executor: ideal, or radio (seed1's 1200 bit/s link)."""
+    link: str = CentralConfig.link
+    """Physical executor: ideal, radio (seed1's 1200 bit/s link) or serial:DEVICE[,baud] (its
+    frames on a real serial line; then --world-radio is the robots' end of it)."""
+    world_radio: str | None = WorldConfig.radio
+    """Physical executor: serial:DEVICE[,baud], the world process as the robots' receivers."""
     cruise: float = CentralConfig.cruise_wheel_rad_s
     """Physical executor: cruise wheel speed, rad/s."""
     step_timeout_s: float | None = None
@@ -100,7 +103,13 @@ class RunConfig:
             raise ValueError(f"executor {self.executor!r} is not available; use grid or "
                              f"physical")
         if self.link not in ("ideal", "radio"):
-            raise ValueError(f"link must be ideal or radio, got {self.link!r}")
+            from fleet.wire.serial_port import parse_serial
+
+            try:
+                parse_serial(self.link)
+            except ValueError as exc:
+                raise ValueError(f"link must be ideal, radio or serial:DEVICE[,baud]: "
+                                 f"{exc}") from None
         if not 1 <= self.agents <= m.MAX_AGENTS:
             raise ValueError(f"agents must be in 1..{m.MAX_AGENTS}, got {self.agents}")
         if self.trials < 1:

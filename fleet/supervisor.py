@@ -170,7 +170,7 @@ class Fleet:
         """The world process of the physical executor (lock-step, robots on the maze starts)."""
         c = self.config
         return WorldConfig(maze=c.maze, agents=c.agents, net=self.net(), image=c.image,
-                           camera_hz=c.camera_hz, seed=c.seed)
+                           camera_hz=c.camera_hz, seed=c.seed, radio=c.world_radio)
 
     def central_config(self) -> CentralConfig:
         c = self.config

@@ -59,6 +59,9 @@ class WorldConfig:
     """Side of a floor cell, metres."""
     seed: int = 0
     """Seed of the camera model's noise and the robots' small start offsets."""
+    radio: str | None = None
+    """serial:DEVICE[,baud]: be the robots' radio receivers on this serial line (wheel commands
+    come as frames there, not in the step queries; docs/ROBOT_PROTOCOL.md)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= MAX_ROBOTS:
@@ -72,6 +75,10 @@ class WorldConfig:
             raise ValueError(f"image must be between 16x16 and {m.MAX_IMAGE_SIDE} a side")
         if not (math.isfinite(self.cell_size_m) and 0.01 <= self.cell_size_m <= 10.0):
             raise ValueError(f"cell_size_m must be in [0.01, 10], got {self.cell_size_m}")
+        if self.radio is not None:
+            from fleet.wire.serial_port import parse_serial
+
+            parse_serial(self.radio)
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -86,8 +93,11 @@ class WorldConfig:
 class WorldNode:
     """The zenoh side of the world process; every world call is made under one lock."""
 
-    def __init__(self, config: WorldConfig, session: Any, world: Any) -> None:
+    def __init__(self, config: WorldConfig, session: Any, world: Any,
+                 receiver: Any = None) -> None:
         self.config = config
+        #: The robots' radio receivers on a serial line (``--radio``), or None.
+        self.receiver = receiver
         self.session = session
         self.world = world
         self.n = int(world.n_robots)
@@ -168,6 +178,7 @@ class WorldNode:
                 for k in req.lift:
                     self.world.lift(k)
                 self._apply(req.wheels)
+                self._receive()
                 if req.op == "step" or req.dt_s > 0.0:  # a render may carry steps first
                     self.world.step(req.dt_s)
                     self.steps += 1
@@ -191,6 +202,16 @@ class WorldNode:
         finally:
             query.drop()
 
+    def _receive(self) -> None:
+        """The frames that arrived on the serial radio, before time moves on (lock held)."""
+        if self.receiver is None:
+            return
+        was_cut = self.receiver.cut
+        self.receiver.poll()
+        if self.receiver.cut is not None and was_cut is None:
+            print(f"world: {self.receiver.cut}: every robot stopped", file=sys.stderr,
+                  flush=True)
+
     def _render_locked(self) -> bytes:
         img = self.world.render()
         self.frames += 1
@@ -210,6 +231,7 @@ class WorldNode:
     def free_run_frame(self) -> None:
         """One camera period of simulated time, then a frame and the poses (``--free-run``)."""
         with self.lock:
+            self._receive()
             self.world.step(1.0 / self.config.camera_hz)
             frame = self._render_locked()
             t = self.world.sim_time_s
@@ -239,12 +261,32 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
     maze = load_maze(config.maze)
     if config.agents > len(maze.starts):
         raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
+    from simworld.world import DEFAULT_WATCHDOG_S
+
+    port = None
+    watchdog_s = DEFAULT_WATCHDOG_S
+    if config.radio is not None:
+        from fleet.wire.serial_port import SerialLineError, open_serial, parse_serial
+        from simworld.serial_radio import stop_after_s
+
+        try:
+            port = open_serial(parse_serial(config.radio))
+        except SerialLineError as exc:  # a device missing or busy: one line
+            print(f"world: error: {exc}", file=sys.stderr, flush=True)
+            return 2
+        watchdog_s = stop_after_s(config.agents)
     stop = stop_on_signals(stop, install_signals)
     world = World(maze, config.agents, cell_size_m=config.cell_size_m, image_size=config.image_size,
-                  seed=config.seed, start_cells=list(maze.starts[:config.agents]))
+                  seed=config.seed, start_cells=list(maze.starts[:config.agents]),
+                  watchdog_s=watchdog_s)
+    receiver = None
+    if port is not None:
+        from simworld.serial_radio import SerialReceiver
+
+        receiver = SerialReceiver(world, port, str(config.radio))
     try:
         with zenoh.open(config.net.client()) as session:
-            node = WorldNode(config, session, world)
+            node = WorldNode(config, session, world, receiver)
             mode = "free-run" if config.free_run else "lock-step"
             print(f"world: fleet {config.fleet!r}, maze {maze.name} {maze.rows}x{maze.cols}, "
                   f"{config.agents} robots, {config.image} at "
@@ -261,6 +303,8 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
                     stop.wait(max(0.0, next_wall - time.monotonic()))
             print(f"world: {node.steps} steps, {node.frames} frames, rejected "
                   f"{node.rejections.snapshot()}", flush=True)
+            if receiver is not None:
+                print(f"world: serial radio {receiver.counters()}", flush=True)
             node.close()
             if install_signals:
                 exit_watchdog(0, CLOSE_TIMEOUT_S)

@@ -126,8 +126,12 @@ class ClosedLoop:
             ctl.reset()
 
     def _apply_broadcast(self) -> None:
-        for k in range(self.n):
-            self.world.set_wheel_speeds(k, 0.0, 0.0)
+        stop_all = getattr(self.world, "stop_all", None)
+        if stop_all is not None:
+            stop_all()  # a real radio: one broadcast frame
+        else:
+            for k in range(self.n):
+                self.world.set_wheel_speeds(k, 0.0, 0.0)
         self._broadcast_at_s = None
         self.stats.broadcast_stops += 1
 

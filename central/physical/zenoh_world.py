@@ -125,6 +125,12 @@ class ZenohWorld:
             self._steps += take
             n -= take
 
+    def sync(self) -> None:
+        """Send the queued steps now: the world is at :attr:`sim_time_s` when this returns (a
+        command about to leave on another channel, the serial radio, finds it there)."""
+        if self._steps:
+            self._flush()
+
     def _flush(self) -> None:
         """Send the queued steps (and commands) now."""
         self._query("step", self._steps * self.physics_dt_s)

@@ -1,0 +1,136 @@
+"""Central's real radio: wheel commands as frames on a serial line (DESIGN §7.12, seed1 §3.4).
+
+``--link serial:DEVICE[,baud]``: the radio model of :mod:`central.physical.radio` still decides
+*when* each robot's current command goes out (round robin, one 55-bit frame every
+``55 / 1200`` s); :class:`SerialWheels` turns every delivery into the 5 bytes of
+:mod:`fleet.wire.radio_frame` written on the line, instead of a wheel call on the world. The
+emergency stop is one broadcast frame. The world (the camera, and the lock-step clock of a
+simulated one) is still the :class:`~central.physical.world_port.WorldPort` it wraps: a world
+that queues its physics steps (:class:`~central.physical.zenoh_world.ZenohWorld`) is synced
+before each frame, so a command leaves at the simulated time the model gives it.
+
+A write that fails (the device went away, the line was cut: ``EIO``) raises :class:`LinkCut`;
+central then says so in one line and stops, and the robots, whose frames stop, stop themselves
+within one period (docs/ROBOT_PROTOCOL.md).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from central.physical.world_port import WorldPort
+from fleet.core.geometry import CameraInfo, GridFrame
+from fleet.wire.radio_frame import encode_frame, encode_stop_all
+from fleet.wire.serial_port import SerialLineError, SerialSpec, open_serial, parse_serial
+
+__all__ = ["LinkCut", "SerialLineError", "SerialSpec", "SerialWheels", "is_serial", "open_link",
+           "parse_serial"]
+
+
+class LinkCut(RuntimeError):
+    """The serial line failed while central was sending on it."""
+
+
+def is_serial(link: str) -> bool:
+    return link.startswith("serial:")
+
+
+def open_link(link: str) -> Any:
+    """The serial port of ``serial:DEVICE[,baud]`` (a :class:`SerialLineError` line if not)."""
+    try:
+        spec = parse_serial(link)
+    except ValueError as exc:
+        raise SerialLineError(str(exc)) from None
+    return open_serial(spec)
+
+
+class SerialWheels:
+    """``world`` with its wheels replaced by frames on ``port`` (every other member passes)."""
+
+    def __init__(self, world: WorldPort, port: Any, name: str = "serial") -> None:
+        self.world = world
+        self.port = port
+        self.name = name
+        self.frames_sent = 0
+        self.bytes_sent = 0
+        self.counter = 0
+        self.cut: str | None = None
+
+    # -- the camera and the clock are the world's ------------------------------------------
+    @property
+    def n_robots(self) -> int:
+        return self.world.n_robots
+
+    @property
+    def grid_shape(self) -> tuple[int, int]:
+        return self.world.grid_shape
+
+    @property
+    def frame(self) -> GridFrame:
+        return self.world.frame
+
+    @property
+    def camera(self) -> CameraInfo:
+        return self.world.camera
+
+    @property
+    def physics_dt_s(self) -> float:
+        return self.world.physics_dt_s
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.world.sim_time_s
+
+    def fiducials_ground(self) -> np.ndarray:
+        return self.world.fiducials_ground()
+
+    def render(self) -> np.ndarray:
+        return self.world.render()
+
+    def step(self, dt_s: float) -> None:
+        self.world.step(dt_s)
+
+    def lift(self, robot: int) -> None:
+        self.world.lift(robot)  # a person lifts a robot away; the radio has nothing to say
+
+    def ground_truth(self) -> np.ndarray:
+        return self.world.ground_truth()
+
+    def __getattr__(self, name: str) -> Any:  # e.g. a ZenohWorld's camera_hz
+        if name == "world":
+            raise AttributeError(name)
+        return getattr(self.world, name)
+
+    # -- the wheels are the line's ----------------------------------------------------------
+    def set_wheel_speeds(self, robot: int, left_rad_s: float, right_rad_s: float) -> None:
+        if not 0 <= robot < self.world.n_robots:
+            raise ValueError(f"robot must be in 0..{self.world.n_robots - 1}, got {robot}")
+        self._send(encode_frame(robot, left_rad_s, right_rad_s, self.counter))
+
+    def stop_all(self) -> None:
+        """The emergency stop: one broadcast frame."""
+        self._send(encode_stop_all(self.counter))
+
+    def _send(self, data: bytes) -> None:
+        if self.cut is not None:
+            raise LinkCut(self.cut)
+        sync = getattr(self.world, "sync", None)
+        if sync is not None:
+            sync()  # the world is at this frame's time before the frame leaves
+        try:
+            self.port.write(data)
+            self.port.flush()
+        except Exception as exc:  # pyserial's SerialException, OSError (EIO), a write timeout
+            self.cut = f"serial line {self.name} cut: {type(exc).__name__}: {exc}"[:200]
+            raise LinkCut(self.cut) from None
+        self.counter += 1
+        self.frames_sent += 1
+        self.bytes_sent += len(data)
+
+    def close(self) -> None:
+        try:
+            self.port.close()
+        except Exception:
+            pass

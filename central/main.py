@@ -72,6 +72,16 @@ class CentralConfig:
     """Physical executor: how long to wait for the world process at start."""
     record: Path | None = None
     """Physical executor: write annotated camera frames and ``run.gif`` into this directory."""
+    record_stream: bool = False
+    """Physical executor, with --record: also the camera stream as a lossless video
+    (camera.mkv, frames.csv, camera.json), the tracked poses (poses.csv) and the commands sent
+    (commands.csv); dynafleet track replays it."""
+    camera: str | None = None
+    """Physical executor: frames from a camera device (/dev/video0), a video file or a folder of
+    images instead of the world process (with --camera-setup)."""
+    camera_setup: Path | None = None
+    """The camera's setup (grid, robots, fiducials or corners, lens) as JSON; default: camera.json
+    beside the video (what a recording writes)."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -116,6 +126,7 @@ class _Physical:
 
     executor: Any
     hz: float
+    stream: Any = None
     recorder: Any = None
     feed: Any = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -141,13 +152,35 @@ def _physical_executor(config: CentralConfig, session: Any, port: Any = None) ->
 
     if port is None and is_serial(config.link):
         port = open_link(config.link)
-    world = ZenohWorld(session, config.net.fleet, wait_s=config.world_wait_s)
+    world: Any
+    if config.camera is not None:
+        from central.physical.camera_source import (
+            CameraSetup,
+            CameraWorld,
+            open_camera,
+            setup_beside,
+        )
+
+        setup = CameraSetup.read(config.camera_setup or setup_beside(config.camera))
+        world = CameraWorld(open_camera(config.camera, setup.fps), setup)
+        world_hz = setup.fps
+    else:
+        world = ZenohWorld(session, config.net.fleet, wait_s=config.world_wait_s)
+        world_hz = world.camera_hz
     src: Any = world
     model = config.link
     if port is not None:
         src = SerialWheels(world, port, config.link)
         model = "radio"  # the model's timing, the frames on the line
-    hz = config.camera_hz or world.camera_hz
+    stream = None
+    if config.record is not None and config.record_stream:
+        from central.physical.camera_source import CameraSetup as Setup
+        from central.physical.stream_recorder import RecordingWorld, StreamRecorder
+
+        stream = StreamRecorder(config.record, getattr(world, "setup", None)
+                                or Setup.of_world(world, config.camera_hz or world_hz))
+        src = RecordingWorld(src, stream)
+    hz = config.camera_hz or world_hz
     period = 1.0 / hz
     if model == "radio":
         period = max(period, 1.0 / control_rate_hz(src.n_robots))
@@ -160,8 +193,9 @@ def _physical_executor(config: CentralConfig, session: Any, port: Any = None) ->
     ex = PhysicalExecutor(src, src.n_robots, src.frame.cell_size_m,
                           rank=rank_for(config.preset, src.n_robots), link=model,
                           camera_rate_hz=hz,
-                          controller=drive_config(cruise, period, WHEEL_RADIUS_M))
-    return _Physical(ex, hz)
+                          controller=drive_config(cruise, period, WHEEL_RADIUS_M),
+                          on_track=None if stream is None else stream.on_track)
+    return _Physical(ex, hz, stream=stream)
 
 
 def main(config: CentralConfig, stop: threading.Event | None = None,
@@ -193,7 +227,14 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             if grid is not None:
                 executor, agents = grid
             else:
-                phys = _physical_executor(config, session, port)
+                from central.physical.calibration import CalibrationError
+                from central.physical.camera_source import CameraError
+
+                try:
+                    phys = _physical_executor(config, session, port)
+                except (CameraError, CalibrationError) as exc:  # one line, never a traceback
+                    print(f"central: error: {exc}", file=sys.stderr, flush=True)
+                    return 2
                 executor, agents = phys.executor, int(config.agents or 0)
             service = StepService(executor, agents, config.journal)
             node = CentralNode(session, config.net.fleet, service, config.grace_s)
@@ -213,6 +254,10 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             if phys is not None:
                 _physical_counters(service, phys)
                 service.release_held()
+                if phys.stream is not None:
+                    phys.stream.close()
+                    print(f"central: recorded {phys.stream.frames} camera frames in "
+                          f"{config.record}", flush=True)
             node.close()
             if config.status_file is not None:
                 st = node.status()
@@ -262,6 +307,7 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
             for k in node.sweep(started):
                 print(f"central: agent {k} is gone, its cell is free", flush=True)
         return 0
+    from central.physical.camera_source import CameraEnded
     from central.physical.serial_link import LinkCut
     from central.physical.zenoh_world import WorldUnavailable
 
@@ -278,6 +324,9 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
         except WorldUnavailable as exc:
             print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
             return 1
+        except CameraEnded as exc:
+            print(f"central: {exc}; stopping", flush=True)
+            return 0
         except LinkCut as exc:  # the robots' frames stop: they stop within one period
             print(f"central: {exc}; the robots stop on their own; stopping", file=sys.stderr,
                   flush=True)

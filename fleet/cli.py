@@ -29,6 +29,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "router": ("fleet.commands:router_cli", "a zenoh router, for fleets across machines"),
     "stop": ("fleet.commands:stop_cli", "raise or release the fleet's emergency stop"),
     "plot": ("fleet.plots:cli_main", "figures from recorded results"),
+    "track": ("fleet.track:cli_main", "replay calibration and tracking on a recorded video"),
 }
 
 

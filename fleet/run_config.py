@@ -90,6 +90,10 @@ class RunConfig:
     link: str = CentralConfig.link
     """Physical executor: ideal, radio (seed1's 1200 bit/s link) or serial:DEVICE[,baud] (its
     frames on a real serial line; then --world-radio is the robots' end of it)."""
+    record: bool = False
+    """Physical executor: also record the camera stream (camera/camera.mkv, frames.csv,
+    camera.json), central's tracked poses (camera/poses.csv) and the commands sent
+    (camera/commands.csv); dynafleet track replays the video."""
     world_radio: str | None = WorldConfig.radio
     """Physical executor: serial:DEVICE[,baud], the world process as the robots' receivers."""
     cruise: float = CentralConfig.cruise_wheel_rad_s

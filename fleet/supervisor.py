@@ -180,7 +180,8 @@ class Fleet:
             agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
             executor=c.executor, status_file=self.path("central.json"), link=c.link,
             camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
-            record=self.path("camera") if physical else None)
+            record=self.path("camera") if physical else None,
+            record_stream=physical and c.record)
 
     def agent_config(self, k: int, resume: bool = False) -> AgentConfig:
         c = self.config
@@ -221,7 +222,8 @@ class Fleet:
     #: What a run leaves in OUT; a new run replaces them (never other files).
     RUN_FILES = ("central.journal", "central.json", "central.log", "world.log", "legs.csv",
                  "summary.json", "agent_*.ckpt", "agent_*.json", "agent_*.log", "tables/*.npz",
-                 "camera/*.png", "camera/*.gif", "camera/*.npz", "config/*.json")
+                 "camera/*.png", "camera/*.gif", "camera/*.npz", "camera/*.mkv", "camera/*.csv",
+                 "camera/camera.json", "config/*.json")
 
     def clear_previous(self) -> int:
         """Remove a previous run's files from OUT (its journal would otherwise be replayed by

@@ -21,25 +21,20 @@ less than a control period) zeroes every robot's wheels, and zeros are sent unti
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from central.physical.calibration import GroundCalibration, calibrate
+from central.physical.camera_source import robot_tracker
 from central.physical.control import ControllerConfig, HeadingPositionController
 from central.physical.radio import RadioLink
 from central.physical.separation import SeparationGuard
-from central.physical.tracking import Tracker, TrackResult
+from central.physical.tracking import TrackResult
 from central.physical.world_port import WorldPort
 from fleet.core.geometry import Cell
-from fleet.core.robot import (
-    CUE_HALF_WIDTH_M,
-    PLATE_HEIGHT_M,
-    ROBOT_DIAMETER_M,
-    ROBOT_RADIUS_M,
-    WHEEL_RADIUS_M,
-    robot_hue_deg,
-)
+from fleet.core.robot import ROBOT_DIAMETER_M, WHEEL_RADIUS_M
 
 
 @dataclass
@@ -70,11 +65,14 @@ class ClosedLoop:
         self.n = world.n_robots
         self.frame_period_s = 1.0 / camera_rate_hz
         self.use_ground_truth = use_ground_truth
-        self.calibration: GroundCalibration = calibrate(
-            world.render(), world.fiducials_ground(), intrinsics=world.camera.intrinsics)
-        self.tracker = Tracker(self.calibration, [robot_hue_deg(k) for k in range(self.n)],
-                               PLATE_HEIGHT_M, ROBOT_RADIUS_M,
-                     CUE_HALF_WIDTH_M)
+        own = getattr(world, "calibrate", None)  # a real camera's setup (given corners, ...)
+        image = world.render()
+        self.calibration: GroundCalibration = (
+            own(image) if own is not None else
+            calibrate(image, world.fiducials_ground(), intrinsics=world.camera.intrinsics))
+        self.tracker = robot_tracker(self.calibration, self.n)
+        #: Called with ``(time, result)`` after every tracked frame (the stream recorder).
+        self.on_track: Callable[[float, TrackResult], None] | None = None
         self.controllers = [HeadingPositionController(controller) for _ in range(self.n)]
         self.link: RadioLink[tuple[float, float]] = RadioLink(
             self.n, loss_probability=loss_probability, rng=np.random.default_rng(seed),
@@ -176,6 +174,8 @@ class ClosedLoop:
         else:
             res = self.tracker.update(image)
             self.last = res
+            if self.on_track is not None:
+                self.on_track(t, res)
             poses = res.poses
             self.lost = res.lost.copy()
             present = ~self.removed  # a robot lifted off the floor is not lost

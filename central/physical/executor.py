@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,6 +50,7 @@ from central.physical.control import (
 )
 from central.physical.estop_latch import EStopLatch
 from central.physical.radio import control_rate_hz
+from central.physical.tracking import TrackResult
 from central.physical.world_port import WorldPort
 from fleet.core.arbitration import Request, arbitrate
 from fleet.core.driver import StepResult
@@ -122,7 +123,8 @@ class PhysicalExecutor:
                  controller: ControllerConfig | None = None,
                  guard_margin_m: float | None = 0.04, lost_limit_frames: int = 5,
                  move_timeout_s: float = 30.0, vision: CellVisionConfig | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, on_track: Callable[[float, TrackResult], None] | None = None
+                 ) -> None:
         if link not in LINKS:
             raise ValueError(f"link must be one of {LINKS}, got {link!r}")
         if n_robots != source.n_robots:
@@ -165,7 +167,11 @@ class PhysicalExecutor:
         image = source.render()
         first = self.loop.tracker.update(image)
         self.loop.last = first
+        self.loop.last_image = image
         self.loop.poses = first.poses
+        if on_track is not None:  # the stream recorder: from this first tracked frame on
+            self.loop.on_track = on_track
+            on_track(source.sim_time_s, first)
         if first.lost.any():
             raise RuntimeError(f"robots {np.flatnonzero(first.lost).tolist()} not found in the "
                                f"first camera frame")

@@ -52,10 +52,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import gymnasium
 import numpy as np
-from gymnasium import spaces
-from pettingzoo import ParallelEnv
+
+try:
+    import gymnasium
+    from gymnasium import spaces
+    from pettingzoo import ParallelEnv
+except ModuleNotFoundError as _missing:  # the optional extra
+    raise ModuleNotFoundError(f"fleet.env needs pettingzoo and gymnasium (pip install -e "
+                              f"'.[env]'): {_missing}") from None
 
 from fleet.core.driver import StepExecutor, StepResult
 from fleet.core.grid import Cell, Outcome, step_cell

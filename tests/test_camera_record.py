@@ -217,3 +217,47 @@ def test_dynafleet_run_record_then_track_gives_the_same_poses(tmp_path: Path) ->
     assert _read(cam / "commands.csv")
     print(f"\nrun --record: {len(_read(cam / 'frames.csv'))} frames; replay worst "
           f"{dp * 1000:.3f} mm, {math.degrees(dy):.3f} deg")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_dynafleet_central_takes_its_camera_from_a_recorded_video(recording: Path,
+                                                                  tmp_path: Path) -> None:
+    import threading
+
+    from conftest import wait_until
+
+    from fleet.run_config import RunConfig
+    from fleet.supervisor import Fleet, child_env
+
+    fleet = Fleet(RunConfig(maze=REPO / "mazes" / "two_robot.maze", agents=2, trials=1,
+                            out=tmp_path / "fleet", fleet=f"c{uuid.uuid4().hex[:10]}",
+                            progress=False))
+    fleet.open()  # the router
+    dark = tmp_path / "dark.mkv"
+    w = cv2.VideoWriter(str(dark), cv2.VideoWriter.fourcc(*"FFV1"), 10.0, (240, 180))
+    w.write(np.full((180, 240, 3), 40, np.uint8))
+    w.release()
+    base = [sys.executable, "-m", "fleet.cli", "central", "--executor", "physical", "--agents",
+            "2", "--fleet", fleet.config.fleet, "--router", fleet.endpoint,
+            "--camera-setup", str(recording / "camera.json"), "--camera"]
+    try:
+        bad = subprocess.run([*base, str(dark)], capture_output=True, text=True, timeout=60,
+                             cwd=REPO, env=child_env())
+        assert bad.returncode == 2
+        assert bad.stderr.strip() == "central: error: found 0 fiducial discs, expected 9"
+        p = subprocess.Popen([*base, str(recording / "camera.mkv")], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True, cwd=REPO, env=child_env())
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
+                                  daemon=True)  # type: ignore[union-attr]
+        reader.start()
+        try:
+            line = wait_until(lambda: next((x for x in lines if "physical executor" in x), None),
+                              60.0, "central's start line")
+            assert "starts [(0, 0), (2, 0)], goal (2, 3)" in line, lines
+        finally:
+            p.terminate()
+            p.wait(30)
+    finally:
+        fleet.close()

@@ -220,3 +220,18 @@ def test_zenoh_env_joins_a_running_central(tmp_path: Path) -> None:
         assert st is not None and st.agents[0]["executed"] == 2
     finally:
         fleet.close()
+
+
+@pytest.mark.slow
+def test_zenoh_env_over_a_physical_central_and_world() -> None:
+    """The env as the agents' side of a physical central: the world process, the camera."""
+    env = MazeEnv(ONE, executor="zenoh", central="physical", max_steps=20)
+    try:
+        obs, _ = env.reset()
+        assert tuple(obs["cell"]) == (0, 0)
+        obs, r, term, trunc, info = env.step(1)  # RIGHT: cell vision saw the black cell
+        assert info["outcome"] == "obstacle" and obs["ahead"] == 2
+        obs, r, term, trunc, info = env.step(3)  # DOWN: the robot drives there
+        assert info["outcome"] == "moved" and tuple(obs["cell"]) == (1, 0)
+    finally:
+        env.close()

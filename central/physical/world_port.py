@@ -1,10 +1,20 @@
-"""What central needs of a world: a camera to look through and wheels to drive (DESIGN §7).
+"""What central needs of a world: a camera to look through and wheels to drive (DESIGN §7.3).
 
-Central never imports a simulator. It drives any world that offers this port: the world process
-over zenoh (:class:`central.physical.zenoh_world.ZenohWorld`), an in-process pybullet world in
-tests and benchmarks (:class:`simworld.world.World` has these members), and later a real camera
-and radio. Times are simulated seconds of the world's clock, which central advances (lock-step);
-``physics_dt_s`` is the world's time quantum: ``step`` rounds to whole multiples of it.
+Central never imports a simulator. What it needs splits in two:
+
+- a :class:`CameraPort`: frames (``render``), the clock they are taken on (``sim_time_s``,
+  ``step``), and what calibration needs to know of the floor (grid, fiducials, lens);
+- a :class:`WheelSink`: the robots' wheels (``set_wheel_speeds``, and ``lift`` for a robot
+  taken off the floor).
+
+A :class:`WorldPort` is both. The pybullet world is both at once: the world process over zenoh
+(:class:`central.physical.zenoh_world.ZenohWorld`, lock-step: central owns the clock) and the
+in-process :class:`simworld.world.World` of tests and benchmarks. A real camera is a camera
+port (:class:`central.physical.camera_source.CameraWorld`: a device, a video file or a folder,
+on the camera's clock) and a real radio a wheel sink
+(:class:`central.physical.serial_link.SerialWheels`: frames on a serial line); either can stand
+in for the world's half. Times are seconds of the camera port's clock; ``physics_dt_s`` is its
+time quantum: ``step`` rounds to whole multiples of it.
 """
 
 from __future__ import annotations
@@ -16,8 +26,18 @@ import numpy as np
 from fleet.core.geometry import CameraInfo, GridFrame
 
 
-class WorldPort(Protocol):
-    """The members of a world that central's physical layer uses."""
+class WheelSink(Protocol):
+    """Where the wheel commands go: the world's robots, or a radio."""
+
+    def set_wheel_speeds(self, robot: int, left_rad_s: float, right_rad_s: float) -> None: ...
+
+    def lift(self, robot: int) -> None:
+        """Take ``robot`` off the floor (its trials are done)."""
+        ...
+
+
+class CameraPort(Protocol):
+    """Frames with their times, and the floor calibration needs to know."""
 
     @property
     def n_robots(self) -> int: ...
@@ -46,15 +66,15 @@ class WorldPort(Protocol):
         ...
 
     def step(self, dt_s: float) -> None:
-        """Let ``dt_s`` of the world's time pass (rounded to whole ``physics_dt_s``)."""
-        ...
-
-    def set_wheel_speeds(self, robot: int, left_rad_s: float, right_rad_s: float) -> None: ...
-
-    def lift(self, robot: int) -> None:
-        """Take ``robot`` off the floor (its trials are done)."""
+        """Let ``dt_s`` of the clock pass (rounded to whole ``physics_dt_s``)."""
         ...
 
     def ground_truth(self) -> np.ndarray:
-        """True poses ``(N, 3) [x_m, y_m, yaw_rad]``: statistics only, never a decision."""
+        """True poses ``(N, 3) [x_m, y_m, yaw_rad]``: statistics only, never a decision (NaN
+        where there is no truth, as on a real floor)."""
         ...
+
+
+class WorldPort(CameraPort, WheelSink, Protocol):
+    """The members of a world that central's physical layer uses: a camera port and a wheel
+    sink in one."""

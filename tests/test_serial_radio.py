@@ -154,6 +154,27 @@ def test_the_line_carries_the_models_frames_at_seed1s_rates(n: int, hz: float) -
         pty.close()
 
 
+def test_garbage_on_the_line_is_counted_and_the_good_frames_applied() -> None:
+    pty = _Pty()
+    try:
+        robots = _Clock(2)
+        rx = SerialReceiver(robots, pty.robots)
+        rng = np.random.default_rng(1)
+        junk = bytes(int(b) & 0x7F for b in rng.integers(0, 256, 200))  # no address in it
+        pty.central.write(junk + rf.encode_frame(1, 5.0, -5.0) + b"\xff\x01"
+                          + rf.encode_frame(7, 1.0, 1.0) + rf.encode_frame(0, 2.0, 2.0))
+        pty.central.flush()
+        wait_until(lambda: rx.poll() >= 0 and rx.applied == 2, 10.0, "the two good frames")
+        assert robots.wheels.tolist() == [[rf.speed_of(rf.quantize(2.0))] * 2,
+                                          [rf.speed_of(rf.quantize(5.0)),
+                                           rf.speed_of(rf.quantize(-5.0))]]
+        c = rx.counters()
+        assert c["skipped_bytes"] == 200 and c["dropped_frames"] == 2  # cut short, robot 7
+        assert c["dropped_truncated"] == 1 and c["dropped_unknown_robot"] == 1
+    finally:
+        pty.close()
+
+
 # -- the physical fleet through the pty -------------------------------------------------------
 
 class _Receiving:

@@ -40,7 +40,6 @@ from fleet.wire.session import (
 )
 
 Executor = Literal["grid", "physical"]
-Link = Literal["ideal", "radio"]
 
 
 @dataclass(frozen=True)
@@ -62,8 +61,9 @@ class CentralConfig:
     executor: Executor = "grid"
     status_file: Path | None = None
     """Final status written here (JSON) at exit."""
-    link: Link = "ideal"
-    """Physical executor: the radio link model, ``radio`` or ``ideal``."""
+    link: str = "ideal"
+    """Physical executor: ideal, radio (seed1's 1200 bit/s model) or serial:DEVICE[,baud] (that
+    model's frames written on a real serial line, docs/ROBOT_PROTOCOL.md)."""
     camera_hz: float | None = None
     """Physical executor: camera rate (default: the world's)."""
     cruise_wheel_rad_s: float = 16.0
@@ -72,6 +72,16 @@ class CentralConfig:
     """Physical executor: how long to wait for the world process at start."""
     record: Path | None = None
     """Physical executor: write annotated camera frames and ``run.gif`` into this directory."""
+    record_stream: bool = False
+    """Physical executor, with --record: also the camera stream as a lossless video
+    (camera.mkv, frames.csv, camera.json), the tracked poses (poses.csv) and the commands sent
+    (commands.csv); dynafleet track replays it."""
+    camera: str | None = None
+    """Physical executor: frames from a camera device (/dev/video0), a video file or a folder of
+    images instead of the world process (with --camera-setup)."""
+    camera_setup: Path | None = None
+    """The camera's setup (grid, robots, fiducials or corners, lens) as JSON; default: camera.json
+    beside the video (what a recording writes)."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -84,7 +94,13 @@ class CentralConfig:
         if self.executor == "physical" and self.agents is None:
             raise ValueError("the physical executor needs --agents N")
         if self.link not in ("radio", "ideal"):
-            raise ValueError(f"link must be radio or ideal, got {self.link!r}")
+            from fleet.wire.serial_port import parse_serial
+
+            try:
+                parse_serial(self.link)
+            except ValueError as exc:
+                raise ValueError(f"link must be ideal, radio or serial:DEVICE[,baud]: "
+                                 f"{exc}") from None
         if not (0.5 <= self.cruise_wheel_rad_s <= 20.0):
             raise ValueError(f"cruise must be in [0.5, 20] rad/s, got {self.cruise_wheel_rad_s}")
         if not 0.0 <= self.grace_s <= 3600.0:
@@ -110,6 +126,7 @@ class _Physical:
 
     executor: Any
     hz: float
+    stream: Any = None
     recorder: Any = None
     feed: Any = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -125,17 +142,47 @@ def _grid_executor(config: CentralConfig) -> tuple[GridExecutor, int]:
     return ex, agents
 
 
-def _physical_executor(config: CentralConfig, session: Any) -> _Physical:
+def _physical_executor(config: CentralConfig, session: Any, port: Any = None) -> _Physical:
     from central.physical.control import drive_config, max_safe_cruise_rad_s
     from central.physical.executor import PhysicalExecutor
     from central.physical.radio import control_rate_hz
+    from central.physical.serial_link import SerialWheels, is_serial, open_link
     from central.physical.zenoh_world import ZenohWorld
     from fleet.core.robot import WHEEL_RADIUS_M
 
-    src = ZenohWorld(session, config.net.fleet, wait_s=config.world_wait_s)
-    hz = config.camera_hz or src.camera_hz
+    if port is None and is_serial(config.link):
+        port = open_link(config.link)
+    world: Any
+    if config.camera is not None:
+        from central.physical.camera_source import (
+            CameraSetup,
+            CameraWorld,
+            open_camera,
+            setup_beside,
+        )
+
+        setup = CameraSetup.read(config.camera_setup or setup_beside(config.camera))
+        world = CameraWorld(open_camera(config.camera, setup.fps), setup)
+        world_hz = setup.fps
+    else:
+        world = ZenohWorld(session, config.net.fleet, wait_s=config.world_wait_s)
+        world_hz = world.camera_hz
+    src: Any = world
+    model = config.link
+    if port is not None:
+        src = SerialWheels(world, port, config.link)
+        model = "radio"  # the model's timing, the frames on the line
+    stream = None
+    if config.record is not None and config.record_stream:
+        from central.physical.camera_source import CameraSetup as Setup
+        from central.physical.stream_recorder import RecordingWorld, StreamRecorder
+
+        stream = StreamRecorder(config.record, getattr(world, "setup", None)
+                                or Setup.of_world(world, config.camera_hz or world_hz))
+        src = RecordingWorld(src, stream)
+    hz = config.camera_hz or world_hz
     period = 1.0 / hz
-    if config.link == "radio":
+    if model == "radio":
         period = max(period, 1.0 / control_rate_hz(src.n_robots))
     cruise = min(config.cruise_wheel_rad_s,
                  max_safe_cruise_rad_s(src.frame.cell_size_m, period, WHEEL_RADIUS_M))
@@ -144,10 +191,11 @@ def _physical_executor(config: CentralConfig, session: Any) -> _Physical:
               f"command every {period:.3f} s (link {config.link}, {src.n_robots} "
               f"robots): driving at {cruise:.2f} rad/s", flush=True)
     ex = PhysicalExecutor(src, src.n_robots, src.frame.cell_size_m,
-                          rank=rank_for(config.preset, src.n_robots), link=config.link,
+                          rank=rank_for(config.preset, src.n_robots), link=model,
                           camera_rate_hz=hz,
-                          controller=drive_config(cruise, period, WHEEL_RADIUS_M))
-    return _Physical(ex, hz)
+                          controller=drive_config(cruise, period, WHEEL_RADIUS_M),
+                          on_track=None if stream is None else stream.on_track)
+    return _Physical(ex, hz, stream=stream)
 
 
 def main(config: CentralConfig, stop: threading.Event | None = None,
@@ -156,8 +204,18 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
     import zenoh
 
     grid: tuple[GridExecutor, int] | None = None
+    port: Any = None
     if config.executor == "grid":
         grid = _grid_executor(config)  # a bad maze fails before anything is opened
+    elif config.link.startswith("serial:"):
+        from central.physical.serial_link import open_link
+        from fleet.wire.serial_port import SerialLineError
+
+        try:
+            port = open_link(config.link)  # a device missing or busy fails before anything
+        except SerialLineError as exc:
+            print(f"central: error: {exc}", file=sys.stderr, flush=True)
+            return 2
     stop = stop_on_signals(stop, install_signals)
     conf = config.net.client()
     service: StepService | None = None
@@ -169,7 +227,14 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             if grid is not None:
                 executor, agents = grid
             else:
-                phys = _physical_executor(config, session)
+                from central.physical.calibration import CalibrationError
+                from central.physical.camera_source import CameraError
+
+                try:
+                    phys = _physical_executor(config, session, port)
+                except (CameraError, CalibrationError) as exc:  # one line, never a traceback
+                    print(f"central: error: {exc}", file=sys.stderr, flush=True)
+                    return 2
                 executor, agents = phys.executor, int(config.agents or 0)
             service = StepService(executor, agents, config.journal)
             node = CentralNode(session, config.net.fleet, service, config.grace_s)
@@ -189,6 +254,10 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             if phys is not None:
                 _physical_counters(service, phys)
                 service.release_held()
+                if phys.stream is not None:
+                    phys.stream.close()
+                    print(f"central: recorded {phys.stream.frames} camera frames in "
+                          f"{config.record}", flush=True)
             node.close()
             if config.status_file is not None:
                 st = node.status()
@@ -238,6 +307,8 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
             for k in node.sweep(started):
                 print(f"central: agent {k} is gone, its cell is free", flush=True)
         return 0
+    from central.physical.camera_source import CameraEnded
+    from central.physical.serial_link import LinkCut
     from central.physical.zenoh_world import WorldUnavailable
 
     ex = phys.executor
@@ -252,6 +323,13 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
                 phys.feed.maybe_publish(ex)
         except WorldUnavailable as exc:
             print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
+            return 1
+        except CameraEnded as exc:
+            print(f"central: {exc}; stopping", flush=True)
+            return 0
+        except LinkCut as exc:  # the robots' frames stop: they stop within one period
+            print(f"central: {exc}; the robots stop on their own; stopping", file=sys.stderr,
+                  flush=True)
             return 1
         if not busy:
             stop.wait(0.002)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -130,6 +131,7 @@ class StepService:
         self._held: dict[tuple[int, int], list[_HeldQuery]] = {}
         self._lift: list[int] = []
         self._estop: list[tuple[bool, str]] = []
+        self._said: dict[int, float] = {}
         if hasattr(executor, "estop"):
             self.counters["estop_requests"] = 0
         self._journal = Journal(journal)
@@ -209,18 +211,67 @@ class StepService:
 
     # -- requests -------------------------------------------------------------------------------
     def hello(self, msg: m.Hello) -> m.Assign:
+        """Put agent ``msg.sender`` on the floor and tell it central's record of it.
+
+        Central's record is the truth when it has one (journaled, or seen since this central
+        started): a resuming agent whose checkpoint disagrees takes central's cell and seq. Only
+        when central has no record of the agent (it never joined this central: no journal, or a
+        journal that lost it) is the agent's claim believed, once checked (:meth:`claim_problem`);
+        a refused claim leaves the agent on central's record (its start).
+        """
         with self.lock:
             k = msg.sender
             rec = self.records[k]
-            if (msg.resume and msg.seq > rec.last_seq and msg.cell != (-1, -1)
-                    and self.executor.claim(k, msg.cell)):
-                # Central lost its record (no journal): take the agent's checkpoint as truth.
-                rec.cell, rec.last_seq, rec.last_reply = msg.cell, msg.seq, None
+            if msg.resume and msg.cell != (-1, -1) and not rec.joined:
+                why = self.claim_problem(k, msg.cell, msg.seq)
+                if why is None:
+                    rec.cell, rec.last_seq, rec.last_reply = msg.cell, msg.seq, None
+                    self.counters["claims_accepted"] = self.counters.get("claims_accepted", 0) + 1
+                    self._say(k, f"central: agent {k} is not on record: its claim (seq "
+                                 f"{msg.seq}, cell {msg.cell}) is taken")
+                else:
+                    self.counters["claims_refused"] = self.counters.get("claims_refused", 0) + 1
+                    self._say(k, f"central: agent {k} claims seq {msg.seq} at {msg.cell}, "
+                                 f"refused: {why}; it starts from seq {rec.last_seq} at "
+                                 f"{rec.cell}")
+            elif msg.resume and rec.joined and (msg.seq, msg.cell) != (rec.last_seq, rec.cell):
+                self.counters["claims_overruled"] = self.counters.get("claims_overruled", 0) + 1
+                self._say(k, f"central: agent {k} says seq {msg.seq} at {msg.cell}; central's "
+                             f"record (seq {rec.last_seq} at {rec.cell}) stands")
             rec.on_floor, rec.joined, rec.finished = True, True, False
             self.executor.place(k, rec.cell)
             self._log_join(k, rec)
             return m.Assign(m.CENTRAL_ID, msg.seq, k, self.grid_shape[0], self.grid_shape[1],
                             rec.start, rec.cell, rec.last_seq, self.n_agents)
+
+    def claim_problem(self, k: int, cell: Cell, seq: int) -> str | None:
+        """Why central cannot believe agent ``k`` standing on ``cell`` after step ``seq`` (lock
+        held), or None: the cell must be on the grid, reachable from central's record in that
+        many steps (a step moves one cell), not another robot's, and accepted by the executor
+        (the grid: not a black cell; a world that measures its robots never accepts)."""
+        rec = self.records[k]
+        rows, cols = self.grid_shape
+        if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
+            return f"{cell} is off the {rows}x{cols} grid"
+        if seq < rec.last_seq:
+            return f"seq {seq} is behind central's {rec.last_seq}"
+        dist = abs(cell[0] - rec.cell[0]) + abs(cell[1] - rec.cell[1])
+        if dist > seq - rec.last_seq:
+            return (f"{cell} is {dist} cells from {rec.cell}, more than {seq - rec.last_seq} "
+                    f"steps can go")
+        for j, other in self.records.items():
+            if j != k and other.on_floor and other.cell == cell:
+                return f"{cell} is agent {j}'s cell"
+        if not self.executor.claim(k, cell):
+            return f"the executor does not accept {cell}"
+        return None
+
+    def _say(self, k: int, text: str) -> None:
+        """A line in central's log, at most one a second per agent (hellos can be forged)."""
+        now = time.monotonic()
+        if now - self._said.get(k, -1e9) >= 1.0:
+            self._said[k] = now
+            print(text, flush=True)
 
     def _refuse(self, rec: AgentRecord, k: int, seq: int, status: str) -> m.StepReply:
         rec.refused += 1

@@ -177,3 +177,30 @@ def test_fleet_stops_when_the_runner_is_killed(tmp_path: Path) -> None:
         assert "is gone: stopping" in (out / name).read_text(), name
     # The agent stopped as on SIGTERM: a checkpoint at least as new as the last progress seen.
     assert read_checkpoint(out / "agent_0.ckpt")["seq"] >= steps
+
+
+def test_central_restarted_without_its_journal_agents_converge(
+        make_fleet: Callable[..., runner.Fleet]) -> None:
+    """Issue 11, stall 1: central comes back knowing nothing (its journal gone). The agents are
+    refused as unknown, say hello again with their checkpoint's seq and cell, central checks and
+    takes the claims, and the fleet finishes; the new central executes every step once."""
+    fleet = make_fleet(agents=2, trials=2, seed=6)
+    fleet.start()
+    wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
+                           for k in (0, 1)), 60, "both agents to make progress")
+    fleet.signal_central(signal.SIGKILL)
+    assert fleet.central is not None
+    fleet.central.wait(10)
+    (fleet.config.out / "central.journal").unlink()
+    fleet.start_central()
+    assert fleet.wait_agents(150) == {0: 0, 1: 0}
+    st = fleet.status()
+    assert st is not None and st.counters["journal_replayed"] == 0
+    assert st.counters.get("claims_accepted", 0) == 2
+    journal = (fleet.config.out / "central.journal").read_text()
+    for r in results(fleet):
+        rec = st.agents[r["agent"]]
+        assert rec["last_seq"] == r["seq"] and r["counters"]["resyncs"] >= 1
+        assert rec["executed"] < r["seq"]  # the old central's steps are not in this record
+    assert "is not on record: its claim" in (fleet.config.out / "central.log").read_text()
+    assert journal

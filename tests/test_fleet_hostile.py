@@ -334,3 +334,48 @@ def test_secure_router_refuses_a_client_without_credentials() -> None:
             assert ok
             sub.undeclare()
         assert "monitor" not in got
+
+
+@pytest.mark.slow
+def test_forged_step_replies_on_an_open_router_do_not_stall_the_fleet(tmp_path: Path) -> None:
+    """Issue 11, stall 1: for 3 s a client on the open router answers agent 0's step queries
+    first, refusing them with a huge seq. The agent never adopts a refusal on its own word: it
+    asks central again (hello), agrees with it and finishes; every step executed once."""
+    import time
+
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=2, out=tmp_path / "out", seed=9,
+                           progress=False, fleet=f"h{uuid.uuid4().hex[:8]}")
+    fleet = runner.Fleet(cfg)
+    try:
+        fleet.start()
+        wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 10, 60,
+                   "agent 0 to step")
+        with zenoh.open(client_config([fleet.endpoint])) as s_bad:
+            shape = load_maze(MAZE).shape
+            forged = [0]
+
+            def answer(q: Any) -> None:
+                try:
+                    req = m.decode(bytes(q.payload.to_bytes()), m.StepRequest, shape=shape)
+                    q.reply(q.key_expr, m.encode(m.StepReply(
+                        m.CENTRAL_ID, req.seq, 0, 2, (0, 0), False, 2, True, "stale", 10**12)))
+                    forged[0] += 1
+                except Exception:
+                    pass
+                finally:
+                    q.drop()
+
+            qa = s_bad.declare_queryable(m.key_step(cfg.fleet, 0), answer)
+            t_end = time.monotonic() + 3.0
+            wait_until(lambda: time.monotonic() > t_end, 10, "3 s of forgery")
+            qa.undeclare()
+        assert forged[0] > 0
+        assert fleet.wait_agents(150) == {0: 0, 1: 0}
+        st = fleet.status()
+        assert st is not None
+        for k in (0, 1):
+            res = fleet.read_result(k)
+            assert res is not None and res["finished"]
+            assert st.agents[k]["executed"] == res["seq"] == st.agents[k]["last_seq"]
+    finally:
+        fleet.close()

@@ -64,7 +64,7 @@ class AgentNode:
             "step_requests": 0, "step_retries": 0, "step_requests_lost": 0,
             "step_replies_lost": 0, "step_timeouts": 0, "step_refusals": 0, "paused": 0,
             "idle_planning_updates": 0, "coop_sent": 0, "coop_lost": 0, "coop_received": 0,
-            "coop_applied": 0, "resumed_from_seq": -1,
+            "coop_applied": 0, "resumed_from_seq": -1, "resyncs": 0,
         }
         self.learner: Agent | None = None
         self.driver: Driver | None = None
@@ -169,11 +169,11 @@ class AgentNode:
             self.rejections.load(ckpt["rejections"])
             self.counters["resumed_from_seq"] = ck_seq
         self.use_learner(learner, assign.agents)
-        self._seq = ck_seq
-        if assign.last_seq >= ck_seq:  # central is ahead: steps after our last checkpoint
-            self._seq = assign.last_seq
-            if assign.cell != learner.position:
-                learner.relocate(assign.cell)
+        # Central's answer is the record both sides agree on (it took our claim, or its own
+        # record stands: steps after our last checkpoint, or a claim it could not believe).
+        self._seq = assign.last_seq
+        if assign.cell != learner.position:
+            learner.relocate(assign.cell)
         return True
 
     @staticmethod

@@ -6,14 +6,21 @@ Every step carries ``(agent, seq)``; a lost request or reply is retried with exp
 (central replays its stored answer to a retry). While central is gone the client keeps retrying
 and calls ``on_pause`` between attempts (the agent process learns alone meanwhile). A reply is
 validated (:mod:`fleet.wire.messages`) and must answer the step in flight, from central; any
-other is counted and dropped. The agent process uses it through the one driver; so can anyone
-who brings their own learner.
+other is counted (``unmatched_reply``) and dropped.
+
+A refusal (``stale``, ``unknown_agent``, ``wrong_cell``: central's record is not the agent's,
+e.g. after central restarted without its journal, or after forged replies) is never acted on
+by itself: the client says hello again (a resume with its last step and cell), central checks
+the claim and answers with its record, and the refusal handed to the driver carries that agreed
+record, which the agent adopts (DESIGN §10.5). So agent and central converge from any state.
+The agent process uses it through the one driver; so can anyone who brings their own learner.
 """
 
 from __future__ import annotations
 
 import random
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -32,7 +39,8 @@ class ZenohStepClient:
                  backoff_rng: random.Random, stop: threading.Event,
                  position: Callable[[], Cell], counters: dict[str, int],
                  rejections: m.Rejections, central_alive: Callable[[], bool],
-                 on_pause: Callable[[], None] | None = None) -> None:
+                 on_pause: Callable[[], None] | None = None,
+                 log: Callable[[str], None] | None = None) -> None:
         self.session = session
         self.fleet = fleet
         self.id = agent_id
@@ -46,6 +54,8 @@ class ZenohStepClient:
         self.rejections = rejections
         self.central_alive = central_alive
         self.on_pause = on_pause
+        self.log = log or (lambda text: print(text, flush=True))
+        self._last_log = -1e9
         self._backoff_rng = backoff_rng
         self.shape: tuple[int, int] | None = None
         self.n_agents = m.MAX_AGENTS
@@ -72,10 +82,18 @@ class ZenohStepClient:
                     self.rejections.count(exc.reason)
                     continue
                 assert isinstance(msg, m.Assign)
-                if msg.agent == self.id and msg.sender == m.CENTRAL_ID:
-                    self.shape = (msg.rows, msg.cols)
-                    self.n_agents = msg.agents
-                    return msg
+                if msg.agent != self.id or msg.sender != m.CENTRAL_ID or msg.seq != seq:
+                    self.rejections.count("unmatched_reply")
+                    continue
+                if self.shape is not None and (msg.rows, msg.cols) != self.shape:
+                    self.rejections.count("unmatched_reply")  # another grid: not our central
+                    continue
+                if not (0 <= msg.cell[0] < msg.rows and 0 <= msg.cell[1] < msg.cols):
+                    self.rejections.count("off_grid")
+                    continue
+                self.shape = (msg.rows, msg.cols)
+                self.n_agents = msg.agents
+                return msg
             attempt += 1
             self.sleep_backoff(attempt)
         return None
@@ -128,11 +146,32 @@ class ZenohStepClient:
         reply = self._execute(req, seq)
         if reply is None:
             return []
+        if reply.status != "ok":
+            return self._resync(seq, reply)
         self._pending = None
         reason = BlockReason(reply.reason)
         return [StepResult(0, reply.seq, Outcome(reply.outcome), reply.cell, reply.is_goal,
                            reason, reply.must_yield, status=reply.status,
                            last_seq=reply.last_seq)]
+
+    def _resync(self, seq: int, refusal: m.StepReply) -> list[StepResult]:
+        """Central refused step ``seq``: introduce ourselves again (the last answered step and
+        where we stand) and hand the driver central's answer, the record both now agree on."""
+        self.counters["resyncs"] = self.counters.get("resyncs", 0) + 1
+        cell = self.position()
+        assign = self.hello(seq - 1, True, cell)
+        if assign is None:
+            return []  # stopped first: the step stays unanswered
+        self._pending = None
+        now = time.monotonic()
+        if now - self._last_log >= 1.0:
+            self._last_log = now
+            self.log(f"agent {self.id}: step {seq} refused ({refusal.status}); said hello "
+                     f"again at seq {seq - 1}, cell {cell}: central's record is seq "
+                     f"{assign.last_seq}, cell {assign.cell}")
+        return [StepResult(0, seq, Outcome.BLOCKED, assign.cell, False,
+                           BlockReason.ROBOT_AHEAD, True, status=refusal.status,
+                           last_seq=assign.last_seq)]
 
     def _execute(self, req: bytes, seq: int) -> m.StepReply | None:
         attempt = 0
@@ -176,7 +215,7 @@ class ZenohStepClient:
                 continue
             assert isinstance(msg, m.StepReply)
             if msg.agent != self.id or msg.sender != m.CENTRAL_ID or msg.seq != seq:
-                self.rejections.count("sender_mismatch")
+                self.rejections.count("unmatched_reply")  # not the answer to this request
                 continue
             return msg
         return None

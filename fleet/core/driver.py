@@ -21,7 +21,7 @@ One round of :func:`drive`::
 
 The answer to a step may be a refusal (``status`` not ``ok``: the world's record of the agent is
 not the agent's, e.g. after a restart); the agent then takes the world's record (cell and last
-seq) when the world is ahead, and decides again, without learning.
+seq, ahead of its own or behind it), and decides again, without learning.
 
 Pure code: no I/O, no clock; time is the executor's.
 """
@@ -213,10 +213,12 @@ class Driver:
             self.results += 1
             agent = agents[k]
             if r.refused:
-                # The world is ahead of the agent (steps after its last checkpoint): its record
-                # wins, cell and step number. Either way the agent decides again.
-                if r.last_seq >= self.seq[k]:
-                    self.seq[k] = r.last_seq
+                # The world's record of the agent is not the agent's (a restart, a lost
+                # checkpoint or journal): the world's record, which a remote executor has agreed
+                # with the world before answering, wins, cell and step number, ahead or behind.
+                # The agent learns nothing and decides again.
+                self.seq[k] = r.last_seq
+                if r.cell != agent.position:
                     agent.relocate(r.cell)
                 if self.on_result is not None:
                     self.on_result(k, r, agent.leg)

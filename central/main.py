@@ -56,7 +56,12 @@ class CentralConfig:
     agents: int | None = None
     """Fleet size; default: the number of starts in the maze."""
     journal: Path | None = None
-    """Exactly-once journal; replayed at start when it exists."""
+    """Exactly-once journal; replayed at start when it exists (without one, a restarted
+    central knows no agent and believes their checked claims)."""
+    journal_sync: Literal["record", "group", "flush"] = "record"
+    """record: every journal record is fdatasync-ed before the answer leaves (survives a power
+    cut); group: fdatasync-ed together every 20 ms (a power cut loses at most that); flush:
+    handed to the operating system only (survives kill -9)."""
     grace_s: float = 1.0
     """A dead agent's cell is freed this long after its liveliness token went away."""
     executor: Executor = "grid"
@@ -79,6 +84,9 @@ class CentralConfig:
         if self.executor not in ("grid", "physical"):
             raise ValueError(f"central's executor {self.executor!r} is not available here; "
                              f"use one of grid, physical")
+        if self.journal_sync not in ("record", "group", "flush"):
+            raise ValueError(f"journal_sync must be record, group or flush, got "
+                             f"{self.journal_sync!r}")
         if self.executor == "grid" and self.maze is None:
             raise ValueError("the grid executor needs --maze FILE")
         if self.executor == "physical" and self.agents is None:
@@ -171,7 +179,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
             else:
                 phys = _physical_executor(config, session)
                 executor, agents = phys.executor, int(config.agents or 0)
-            service = StepService(executor, agents, config.journal)
+            service = StepService(executor, agents, config.journal, config.journal_sync)
             node = CentralNode(session, config.net.fleet, service, config.grace_s)
             ext = attach(session, service) if attach is not None else None
             if phys is None:

@@ -34,7 +34,9 @@ from fleet.core.grid_executor import GridExecutor
 from fleet.core.learner import PRESETS, BlockReason, Preset
 from fleet.core.maze import Maze
 from fleet.wire import messages as m
-from fleet.wire.journal import Journal
+from fleet.wire.journal import Journal, Sync
+
+_JOURNAL_KINDS = ("step", "join", "leave", "free")
 
 
 class CentralExecutor(StepExecutor, Protocol):
@@ -115,7 +117,7 @@ class StepService:
     MAX_HELD = 4
 
     def __init__(self, executor: CentralExecutor, agents: int,
-                 journal: Path | None = None) -> None:
+                 journal: Path | None = None, journal_sync: Sync = "record") -> None:
         if not 1 <= agents <= executor.n:
             raise ValueError(f"the world has {executor.n} robots, not {agents}")
         self.executor = executor
@@ -134,24 +136,34 @@ class StepService:
         self._said: dict[int, float] = {}
         if hasattr(executor, "estop"):
             self.counters["estop_requests"] = 0
-        self._journal = Journal(journal)
-        replayed = False
-        for e in self._journal.replay():
-            replayed = True
-            self._replay(e)
+        self._journal = Journal(journal, journal_sync)
+        replayed = self._replay_journal()
+        taken: dict[Cell, int] = {}
         for k, rec in self.records.items():
-            if rec.on_floor:
+            if not rec.on_floor:
+                continue
+            try:
+                if rec.cell in taken:
+                    raise ValueError(f"agent {taken[rec.cell]} is on record there too")
                 executor.place(k, rec.cell)
+                taken[rec.cell] = k
+            except ValueError as exc:  # a journal of another maze, or a damaged one
+                print(f"central: warning: journal puts agent {k} on {rec.cell}, which cannot "
+                      f"be ({exc}): its record is dropped, its next hello is checked",
+                      file=sys.stderr, flush=True)
+                rec.on_floor = rec.joined = False
+                rec.cell, rec.last_reply = rec.start, None
         if replayed:
             self._home_after_restart(executor.positions())
         self._journal.open()
 
     @classmethod
     def grid(cls, maze: Maze, agents: int, rank: Mapping[int, int] | None,
-             journal: Path | None = None) -> StepService:
+             journal: Path | None = None, journal_sync: Sync = "record") -> StepService:
         """The grid executor's service: steps answered from ``maze`` (robots count from the
         moment their agents join)."""
-        return cls(GridExecutor(maze, agents, rank, placed=False), agents, journal)
+        return cls(GridExecutor(maze, agents, rank, placed=False), agents, journal,
+                   journal_sync)
 
     # -- journal --------------------------------------------------------------------------------
     def _log(self, entry: dict[str, Any]) -> None:
@@ -161,31 +173,65 @@ class StepService:
         self._log({"e": "join", "a": k, "c": list(rec.cell), "q": rec.last_seq,
                    "s": list(rec.start)})
 
-    def _replay(self, e: Mapping[str, Any]) -> None:
-        try:
-            rec = self.records[int(e["a"])]
-        except (ValueError, KeyError, TypeError):
-            return
+    def _replay(self, e: Mapping[str, Any]) -> bool:
+        """Apply one journal record; False (nothing changed) when it does not make sense."""
+        k = e.get("a")
         kind = e.get("e")
+        if type(k) is not int or k not in self.records or kind not in _JOURNAL_KINDS:
+            return False
+        rec = self.records[k]
         if kind == "step":
-            reply = m.StepReply(m.CENTRAL_ID, int(e["q"]), int(e["a"]), int(e["o"]),
-                                (int(e["c"][0]), int(e["c"][1])), bool(e["g"]), int(e["r"]),
-                                bool(e["y"]))
+            cell = self._journal_cell(e.get("c"))
+            q, o, r = e.get("q"), e.get("o"), e.get("r")
+            g, y = e.get("g"), e.get("y")
+            if (cell is None or type(q) is not int or not rec.last_seq < q <= m.MAX_SEQ
+                    or type(o) is not int or not 0 <= o <= 2 or type(r) is not int
+                    or not 0 <= r <= 2 or type(g) is not bool or type(y) is not bool):
+                return False
+            reply = m.StepReply(m.CENTRAL_ID, q, k, o, cell, g, r, y)
             rec.cell, rec.last_seq, rec.last_reply = reply.cell, reply.seq, reply
             rec.executed += 1
             self.counters["executed"] += 1
             self.counters["journal_replayed"] += 1
         elif kind == "join":
-            rec.cell = (int(e["c"][0]), int(e["c"][1]))
-            if "s" in e:  # the start as central knew it when the agent first joined
-                rec.start = (int(e["s"][0]), int(e["s"][1]))
-            rec.last_seq = max(rec.last_seq, int(e.get("q", 0)))
+            cell = self._journal_cell(e.get("c"))
+            start = self._journal_cell(e["s"]) if "s" in e else rec.start
+            q = e.get("q", 0)
+            if cell is None or start is None or type(q) is not int or not 0 <= q <= m.MAX_SEQ:
+                return False
+            rec.cell, rec.start = cell, start
+            if q > rec.last_seq:
+                rec.last_seq, rec.last_reply = q, None
             rec.on_floor, rec.joined, rec.finished = True, True, False
         elif kind == "leave":
             rec.on_floor, rec.finished = False, True
         elif kind == "free":
             rec.on_floor = False
             rec.freed += 1
+        return True
+
+    def _journal_cell(self, v: Any) -> Cell | None:
+        rows, cols = self.grid_shape
+        if (not isinstance(v, list) or len(v) != 2 or any(type(x) is not int for x in v)
+                or not (0 <= v[0] < rows and 0 <= v[1] < cols)):
+            return None
+        return (v[0], v[1])
+
+    def _replay_journal(self) -> bool:
+        """Rebuild the records from the journal; whether it held any. Damaged and senseless
+        records are skipped, counted and reported in one line; central never fails on them."""
+        records = self._journal.replay()
+        scan = self._journal.scan
+        invalid = sum(not self._replay(e) for e in records)
+        self.counters["journal_corrupt"] = scan.corrupt
+        self.counters["journal_invalid"] = invalid
+        self.counters["journal_torn_bytes"] = scan.torn_bytes
+        if scan.corrupt or invalid or scan.torn_bytes:
+            print(f"central: warning: journal {self._journal.path}: {scan.corrupt} damaged "
+                  f"and {invalid} senseless records skipped, {scan.torn_bytes} bytes of a torn "
+                  f"last record cut; {len(records) - invalid} records replayed",
+                  file=sys.stderr, flush=True)
+        return bool(records)
 
     def _home_after_restart(self, seen: dict[int, Cell]) -> None:
         """A robot seen away from the cell of its last answered step was moving when the last

@@ -95,7 +95,12 @@ def central_cli(argv: list[str]) -> int:
     attach = None
     if a.view is not None:
         attach = _central_view(config, a.view, a.view_remote)
-    rc = main(config, attach=attach)
+    from fleet.wire.journal import JournalError
+
+    try:
+        rc = main(config, attach=attach)
+    except JournalError as exc:  # a journal central cannot use at all (a directory, no rights)
+        raise UsageError(str(exc)) from None
     if config.record is not None:  # seed1 Figure 3 from central's last recorded picture
         from fleet import plots
 

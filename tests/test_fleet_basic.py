@@ -19,6 +19,7 @@ from fleet import runner
 from fleet.core.learner import PRESETS, LegStats
 from fleet.core.maze import load_maze
 from fleet.core.sim import run_fleet
+from fleet.wire.journal import read_journal
 
 REPO = Path(__file__).resolve().parent.parent
 MAZES = REPO / "mazes"
@@ -66,8 +67,8 @@ def test_a_new_run_replaces_the_previous_one_in_its_directory(tmp_path: Path) ->
     ref = run_fleet(load_maze(maze_path), 1, PRESETS["default"], 2, seed=2, run=0)
     assert [leg["steps"] for leg in second[0]["legs"]] == [s.steps for s in ref.legs[0]]
     check_exactly_once(central_status(tmp_path), second)
-    journal = (tmp_path / "out" / "central.journal").read_text().splitlines()
-    assert sum('"e":"join"' in line for line in journal) == 1
+    journal = read_journal(tmp_path / "out" / "central.journal")
+    assert sum(e["e"] == "join" for e in journal) == 1
 
 
 @pytest.mark.parametrize("maze_name,trials,seed,planning", [

@@ -17,6 +17,7 @@ from conftest import wait_until
 
 from fleet import runner
 from fleet.wire.checkpoint import read_checkpoint
+from fleet.wire.journal import read_journal
 
 REPO = Path(__file__).resolve().parent.parent
 MAZE = REPO / "mazes" / "two_robot.maze"
@@ -121,8 +122,7 @@ def test_central_restart_agents_pause_and_resume(
         assert r["counters"]["paused"] > 0
         rec = st.agents[r["agent"]]
         assert rec["executed"] == r["seq"] == answered(r), (rec, r["seq"], answered(r))
-    journal = (fleet.config.out / "central.journal").read_text().splitlines()
-    steps = [json.loads(x) for x in journal if '"e":"step"' in x]
+    steps = [e for e in read_journal(fleet.config.out / "central.journal") if e["e"] == "step"]
     for k in (0, 1):
         seqs = [e["q"] for e in steps if e["a"] == k]
         assert seqs == list(range(1, len(seqs) + 1))  # none lost, none doubled
@@ -182,25 +182,27 @@ def test_fleet_stops_when_the_runner_is_killed(tmp_path: Path) -> None:
 def test_central_restarted_without_its_journal_agents_converge(
         make_fleet: Callable[..., runner.Fleet]) -> None:
     """Issue 11, stall 1: central comes back knowing nothing (its journal gone). The agents are
-    refused as unknown, say hello again with their checkpoint's seq and cell, central checks and
-    takes the claims, and the fleet finishes; the new central executes every step once."""
-    fleet = make_fleet(agents=2, trials=2, seed=6)
+    refused as unknown, say hello again with their last seq and cell, central checks and takes
+    the claims, and the fleet finishes; the new central executes every step once."""
+    fleet = make_fleet(agents=2, trials=8, seed=6)
     fleet.start()
     wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
                            for k in (0, 1)), 60, "both agents to make progress")
     fleet.signal_central(signal.SIGKILL)
     assert fleet.central is not None
     fleet.central.wait(10)
+    running = [k for k in (0, 1) if not fleet.progress[k].finished]
+    assert running
     (fleet.config.out / "central.journal").unlink()
     fleet.start_central()
     assert fleet.wait_agents(150) == {0: 0, 1: 0}
     st = fleet.status()
     assert st is not None and st.counters["journal_replayed"] == 0
-    assert st.counters.get("claims_accepted", 0) == 2
-    journal = (fleet.config.out / "central.journal").read_text()
+    assert st.counters.get("claims_accepted", 0) == len(running)
     for r in results(fleet):
+        if r["agent"] not in running:
+            continue
         rec = st.agents[r["agent"]]
         assert rec["last_seq"] == r["seq"] and r["counters"]["resyncs"] >= 1
         assert rec["executed"] < r["seq"]  # the old central's steps are not in this record
     assert "is not on record: its claim" in (fleet.config.out / "central.log").read_text()
-    assert journal

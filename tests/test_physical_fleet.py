@@ -26,6 +26,7 @@ from fleet.core.learner import PRESETS
 from fleet.core.maze import load_maze
 from fleet.core.sim import run_fleet
 from fleet.wire import messages as m
+from fleet.wire.journal import read_journal
 from fleet.wire.queries import send_estop
 
 REPO = Path(__file__).resolve().parent.parent
@@ -244,8 +245,7 @@ def test_demo_runs_the_physical_fleet(tmp_path: Path) -> None:
 
 def _last_journal_cell(path: Path, agent: int) -> tuple[int, int] | None:
     cell = None
-    for line in path.read_text().splitlines():
-        e = json.loads(line)
+    for e in read_journal(path):
         if e.get("a") == agent and e.get("e") in ("step", "join"):
             cell = (int(e["c"][0]), int(e["c"][1]))
     return cell

@@ -1,0 +1,82 @@
+"""Journal durability and its cost (issue 11, item 4; DESIGN §11).
+
+Central writes one journal record per executed step before the answer leaves. With ``--journal-
+sync record`` (the default) each record is ``fdatasync``-ed first: an answered step survives a
+power cut, at the price of one disk flush per step. ``group`` fdatasyncs what was written every
+20 ms (group commit), ``flush`` only hands it to the operating system. This measures, on the
+disk holding ``--dir`` (default: a temporary directory under bench/), the append latency
+(median, p99) and rate of both, and the steps per second of central's step service (grid
+executor, one agent walking) over each.
+
+Run: ``.venv/bin/python -m bench.bench_journal [--records N] [--dir DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from central.service import StepService, rank_for
+from fleet.core.grid import Action
+from fleet.core.maze import parse_maze
+from fleet.wire import messages as m
+from fleet.wire.journal import Journal
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def appends(path: Path, sync: str, n: int) -> dict[str, float]:
+    j = Journal(path, sync)  # type: ignore[arg-type]
+    j.replay()
+    j.open()
+    lat = np.empty(n)
+    t0 = time.perf_counter()
+    for i in range(n):
+        t = time.perf_counter()
+        j.append({"e": "step", "a": 0, "q": i + 1, "o": 0, "c": [0, 1], "g": False, "r": 0,
+                  "y": True})
+        lat[i] = time.perf_counter() - t
+    wall = time.perf_counter() - t0
+    j.close()
+    return {"median_us": float(np.median(lat) * 1e6),
+            "p99_us": float(np.percentile(lat, 99) * 1e6), "per_s": n / wall}
+
+
+def service_steps(path: Path, sync: str, n: int) -> float:
+    maze = parse_maze("0....\n.....\n....G\n")
+    svc = StepService.grid(maze, 1, rank_for("default", 1), journal=path,
+                           journal_sync=sync)  # type: ignore[arg-type]
+    svc.hello(m.Hello(0, 0))
+    t0 = time.perf_counter()
+    for seq in range(1, n + 1):
+        rec = svc.records[0]
+        action = Action.RIGHT if seq % 8 < 4 else Action.LEFT
+        svc.step(m.StepRequest(0, seq, rec.cell, int(action)))
+    wall = time.perf_counter() - t0
+    svc.close()
+    return n / wall
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--records", type=int, default=2000)
+    p.add_argument("--dir", type=Path, default=None)
+    a = p.parse_args()
+    base = a.dir or ROOT / "bench"
+    with tempfile.TemporaryDirectory(dir=base, prefix="journal-") as tmp:
+        print(f"journal on {tmp} ({a.records} records each)")
+        print("| sync | append median | append p99 | records/s | service steps/s |")
+        print("|---|---|---|---|---|")
+        for sync in ("record", "group", "flush"):
+            r = appends(Path(tmp) / f"a-{sync}", sync, a.records)
+            s = service_steps(Path(tmp) / f"s-{sync}", sync, a.records)
+            print(f"| {sync} | {r['median_us']:.0f} us | {r['p99_us']:.0f} us | "
+                  f"{r['per_s']:.0f} | {s:.0f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 
 from fleet.agent.config import AgentConfig
-from fleet.agent.node import EXIT_STOPPED, AgentNode
+from fleet.agent.node import EXIT_STOPPED, AgentNode, read_resume_state
 from fleet.wire.session import CLOSE_TIMEOUT_S, exit_watchdog, stop_on_signals
 
 
@@ -19,12 +19,13 @@ def main(config: AgentConfig, stop: threading.Event | None = None,
     """Run one agent until its trials are done or SIGTERM/SIGINT. Returns the exit code."""
     import zenoh
 
+    ckpt = read_resume_state(config)  # a bad checkpoint fails before anything is opened
     stop = stop_on_signals(stop, install_signals)
     code = EXIT_STOPPED
     with zenoh.open(config.net.client()) as session:
         node = AgentNode(config, session, stop)
         try:
-            if node.join():
+            if node.join(ckpt):
                 code = node.run()
         finally:
             # Result and checkpoint are on disk: a close stuck on a broken link must not keep

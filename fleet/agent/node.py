@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import sys
 import threading
 import time
 from collections import deque
@@ -31,17 +32,33 @@ from dataclasses import asdict
 from typing import Any
 
 from fleet.agent.config import AgentConfig
+from fleet.agent.resume import check_state, check_tables_finite
 from fleet.agent.step_client import ZenohStepClient
 from fleet.core.agents import Agent, make_agent
 from fleet.core.driver import Driver, StepResult
 from fleet.core.grid import on_grid, step_cell
 from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
 from fleet.wire import messages as m
-from fleet.wire.checkpoint import read_checkpoint, write_checkpoint
+from fleet.wire.checkpoint import load_checkpoint, write_checkpoint
 from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
 
 CHANNEL_STEP, CHANNEL_DISCOVERY, CHANNEL_VALUE = 0, 1, 2
 EXIT_OK, EXIT_STOPPED, EXIT_UNFINISHED = 0, 3, 4
+
+
+def read_resume_state(config: AgentConfig) -> dict[str, Any] | None:
+    """The checkpoint state ``config`` resumes from (None when not resuming), validated whole;
+    a bad generation falls back to the previous one with a warning; none usable raises
+    :class:`fleet.wire.checkpoint.CheckpointError` (one line, exit 2)."""
+    if not config.resume:
+        return None
+    assert config.checkpoint is not None
+    k = config.agent_id
+    ckpt, used = load_checkpoint(
+        config.checkpoint, check=lambda st: check_state(st, k, config.learner),
+        warn=lambda text: print(f"agent {k}: {text}", file=sys.stderr, flush=True))
+    print(f"agent {k}: resuming from {used} (seq {ckpt['seq']})", flush=True)
+    return ckpt
 
 
 class AgentNode:
@@ -146,14 +163,13 @@ class AgentNode:
         self.central_alive = sample.kind == self._zenoh.SampleKind.PUT
 
     # -- joining --------------------------------------------------------------------------------
-    def join(self) -> bool:
-        """Ask central for grid and start; build or restore the learner. False when stopped."""
-        ckpt: dict[str, Any] | None = None
-        if self.config.resume:
-            assert self.config.checkpoint is not None
-            ckpt = read_checkpoint(self.config.checkpoint)
-            if int(ckpt["agent_id"]) != self.id:
-                raise ValueError(f"checkpoint is of agent {ckpt['agent_id']}, not {self.id}")
+    def join(self, ckpt: dict[str, Any] | None = None) -> bool:
+        """Ask central for grid and start; build or restore the learner. False when stopped.
+
+        ``ckpt``: the state to resume from, already read by :func:`read_resume_state`; read
+        here when resuming without one."""
+        if self.config.resume and ckpt is None:
+            ckpt = read_resume_state(self.config)
         ck_seq = int(ckpt["seq"]) if ckpt else 0
         ck_cell = self._ckpt_cell(ckpt) if ckpt else (-1, -1)
         assign = self.client.hello(ck_seq, ckpt is not None, ck_cell)
@@ -251,6 +267,12 @@ class AgentNode:
 
     def checkpoint(self) -> None:
         if self.config.checkpoint is not None and self.learner is not None:
+            try:
+                check_tables_finite(self.learner)
+            except ValueError as exc:  # never write a state nobody could resume from
+                print(f"agent {self.id}: checkpoint not written: {exc}", file=sys.stderr,
+                      flush=True)
+                return
             write_checkpoint(self.config.checkpoint, self.state())
             self._since_ckpt = 0
 

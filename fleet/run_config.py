@@ -6,7 +6,7 @@ them; :class:`fleet.supervisor.Fleet` turns it into each child's whole configura
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -93,6 +93,14 @@ class RunConfig:
     """Physical executor: cruise wheel speed, rad/s."""
     step_timeout_s: float | None = None
     """Agents' step query timeout (default: the agent's; 5 s with the physical executor)."""
+    max_restarts: int = 5
+    """A child that dies is restarted (central from its journal, an agent from its checkpoint)
+    at most this many times within restart_window_s; once more and the run stops (0: never)."""
+    restart_window_s: float = 60.0
+    """The window of max_restarts, seconds."""
+    journal_sync: Literal["record", "group", "flush"] = CentralConfig.journal_sync
+    """Central's journal: fdatasync every record (record), every 20 ms (group), or never
+    (flush)."""
 
     def __post_init__(self) -> None:
         m.check_fleet(self.fleet)
@@ -117,6 +125,19 @@ class RunConfig:
             raise ValueError("an external router needs --router ENDPOINT")
         if self.router is not None:
             check_endpoint(self.router)
+        if not 0 <= self.max_restarts <= 1000:
+            raise ValueError(f"max_restarts must be in 0..1000, got {self.max_restarts}")
+        if not 1.0 <= self.restart_window_s <= 86400.0:
+            raise ValueError(f"restart_window_s must be in [1, 86400], got "
+                             f"{self.restart_window_s}")
+
+    def resolved(self, cwd: Path | None = None) -> RunConfig:
+        """This configuration with every path absolute, against ``cwd`` (default: the working
+        directory): the children run elsewhere and must find the same files."""
+        base = cwd or Path.cwd()
+        zc = self.zenoh_config
+        return replace(self, maze=(base / self.maze).resolve(), out=(base / self.out).resolve(),
+                       zenoh_config=None if zc is None else (base / zc).resolve())
 
     def learner(self) -> LearnerConfig:
         """The agents' learner: the preset with this run's changes."""

@@ -18,13 +18,18 @@ The options are :class:`fleet.run_config.RunConfig`'s; the process supervisor is
 
 from __future__ import annotations
 
+import errno
 import json
 import signal
+import socket
+import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from fleet.core.maze import MazeError, load_maze
+from fleet.core.maze import Maze, MazeError, load_maze
+from fleet.options import UsageError
 from fleet.run_config import RunConfig
 from fleet.supervisor import REPO_ROOT, Fleet, child_env
 
@@ -35,12 +40,77 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt  # SIGTERM stops the fleet like Ctrl-C does
 
 
-def main(config: RunConfig) -> int:
-    """Run the fleet to the end; 0 when every agent finished its trials."""
+def _usage(text: str) -> UsageError:
+    return UsageError(text)
+
+
+def _check_out(out: Path) -> None:
+    """``--out`` must be a directory this process can write into (created when missing)."""
+    for parent in reversed(out.parents):
+        if parent.exists() and not parent.is_dir():
+            raise _usage(f"--out {out}: {parent} is a file, not a directory")
+    if out.exists() and not out.is_dir():
+        raise _usage(f"--out {out} is a file, not a directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".dynafleet-probe-"):
+            pass
+    except OSError as exc:
+        raise _usage(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _check_port(what: str, host: str, port: int) -> None:
+    """Nothing listens on ``host:port`` and this process may listen there."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            reason = "in use" if exc.errno == errno.EADDRINUSE else (exc.strerror or str(exc))
+            raise _usage(f"{what} {host}:{port}: {reason}") from None
+
+
+def preflight(config: RunConfig) -> Maze:
+    """Check every argument before anything is started or removed; OUT is touched last (a
+    previous run's files are removed only by :meth:`Fleet.start`, after this)."""
+    from fleet.wire.session import build_config, router_settings
+
     maze = load_maze(config.maze)
     if config.agents > len(maze.starts):
         raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
+    if config.zenoh_config is not None:
+        try:
+            build_config(router_settings(["tcp/127.0.0.1:7447"]), config.zenoh_config)
+        except ValueError as exc:
+            raise _usage(f"--zenoh-config: {exc}") from None
+    if config.router is not None and not config.external_router:
+        proto, _, rest = config.router.partition("/")
+        rhost, _, rport = rest.rpartition(":")
+        if proto in ("tcp", "tls", "ws"):
+            _check_port("--router", rhost.strip("[]"), int(rport))
+    if config.view is not None:
+        from fleet.view.server import ViewError, _is_loopback, parse_address
+
+        try:
+            host, port = parse_address(config.view)
+        except ViewError as exc:
+            raise _usage(f"--view: {exc}") from None
+        if not config.view_remote and not _is_loopback(host):
+            raise _usage(f"--view {config.view}: the live view binds to loopback only; "
+                         f"add --view-remote to serve {host}")
+        if port:
+            _check_port("--view", host, port)
+    _check_out(config.out)
+    return maze
+
+
+def main(config: RunConfig) -> int:
+    """Run the fleet to the end; 0 when every agent finished its trials."""
+    config = config.resolved()
+    maze = preflight(config)
     fleet = Fleet(config)
+    fleet.supervising = True
     t0 = time.monotonic()
     interrupted = False
     old = signal.signal(signal.SIGTERM, _interrupt)
@@ -90,19 +160,23 @@ def main(config: RunConfig) -> int:
         print(f"dynafleet run: {summary['agents_finished']}/{config.agents} agents finished, "
               f"{summary['real_steps']} real steps in {wall:.1f} s; results in {config.out}",
               flush=True)
+    if fleet.failure is not None:
+        print(f"dynafleet run: stopped: {fleet.failure}", file=sys.stderr, flush=True)
+        return 1
     if interrupted:
         return 130
     return 0 if all(c == 0 for c in codes.values()) else 1
 
 
-RUN_FLAGS = {"delay_s": "--delay", "timeout_s": "--timeout", "progress": "--quiet",
+RUN_FLAGS = {"delay_s": "--delay", "restart_window_s": "--restart-window",
+             "timeout_s": "--timeout", "progress": "--quiet",
              "max_decisions_per_leg": "--max-decisions",
              "json_progress": "--json", "grace_s": "--grace", "lease_ms": "--lease-ms",
              "step_timeout_s": "--step-timeout", "share_free": "--share-free"}
 
 
 def cli_main(argv: list[str]) -> int:
-    from fleet.options import Parser, UsageError, add_config_options, config_from, given
+    from fleet.options import Parser, add_config_options, config_from, given
 
     p = Parser(prog="dynafleet run", description="The distributed fleet on this machine.")
     shown = ("progress", "json_progress")
@@ -126,7 +200,7 @@ def cli_main(argv: list[str]) -> int:
         raise UsageError(f"the following arguments are required: {', '.join(missing)}")
     if not Path(values["maze"]).exists():
         raise MazeError(f"{values['maze']}: no such maze file")
-    config = config_from(RunConfig, values)
+    config = config_from(RunConfig, values).resolved()
     if (a.localization, a.sensing) != ("camera", "camera"):
         return _seed2_mode(a, config)
     return main(config)

@@ -61,7 +61,11 @@ class Fleet:
     """Supervisor of one fleet: router session, central and agent processes."""
 
     def __init__(self, config: RunConfig) -> None:
+        config = config.resolved()  # every path against the user's working directory
         self.config = config
+        #: The children run where the user ran ``dynafleet run`` (paths in a user's zenoh
+        #: config resolve as they would for the runner itself).
+        self.cwd = Path.cwd()
         self.endpoint = config.router or tcp_endpoint(free_port())
         config.out.mkdir(parents=True, exist_ok=True)
         self.session: Any = None
@@ -76,6 +80,16 @@ class Fleet:
         #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
         self.prefix: list[str] = []
         self._t0 = time.monotonic()
+        #: Restart children that die (``dynafleet run`` does; tests that kill and restart
+        #: processes themselves leave it off).
+        self.supervising = False
+        #: Every restart: process, time, how it ended, what was done.
+        self.restarts: list[dict[str, Any]] = []
+        #: Why the run was given up (a one-line reason), or None.
+        self.failure: str | None = None
+        self._recent: dict[str, list[float]] = {}
+        self._due: dict[str, float] = {}
+        self._reported_slow = False
 
     # -- files ------------------------------------------------------------------------------
     def path(self, name: str) -> Path:
@@ -158,7 +172,7 @@ class Fleet:
         self._logs.append(log)
         return subprocess.Popen([*self.prefix, sys.executable, "-m", "fleet.cli", *args],
                                 stdout=log,
-                                stderr=subprocess.STDOUT, env=child_env(), cwd=str(REPO_ROOT),
+                                stderr=subprocess.STDOUT, env=child_env(), cwd=str(self.cwd),
                                 start_new_session=True)
 
     def net(self) -> NetConfig:
@@ -178,6 +192,7 @@ class Fleet:
         return CentralConfig(
             maze=None if physical else c.maze, net=self.net(), preset=c.preset,
             agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
+            journal_sync=c.journal_sync,
             executor=c.executor, status_file=self.path("central.json"), link=c.link,
             camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
             record=self.path("camera") if physical else None)
@@ -262,6 +277,8 @@ class Fleet:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         last_print = -math.inf  # a first progress record at once, then one a second
         while True:
+            if self.supervising and self.supervise() is not None:
+                return {k: self.agents[k].poll() for k in ids}
             codes = {k: self.agents[k].poll() for k in ids}
             if all(c is not None for c in codes.values()):
                 if self.config.progress and self.config.json_progress:
@@ -276,6 +293,81 @@ class Fleet:
                 else:
                     print(self.progress_line(), flush=True)
             time.sleep(0.02)
+
+    # -- supervision (like systemd's Restart=on-failure with a start limit) -------------------
+    #: Exit codes of an agent that ended by itself: done, stopped, unfinished.
+    AGENT_ENDS = (0, 3, 4)
+    #: A child exiting with this code was given a configuration it cannot run: never restarted.
+    EXIT_USAGE = 2
+
+    def _last_line(self, log_name: str) -> str:
+        try:
+            lines = [x for x in self.path(log_name).read_text(errors="replace").splitlines()
+                     if x.strip()]
+        except OSError:
+            return ""
+        return lines[-1].strip()[:300] if lines else ""
+
+    def _restart_due(self, name: str, code: int, log_name: str) -> bool:
+        """Whether ``name`` may be restarted now (False: not yet, or given up: see failure)."""
+        now = time.monotonic()
+        if name in self._due:
+            return now >= self._due[name]
+        how = f"signal {-code}" if code < 0 else f"exit {code}"
+        last = self._last_line(log_name)
+        said = f"{name} ended ({how})" + (f": {last}" if last else "")
+        if code == self.EXIT_USAGE:
+            self.failure = f"{said} (a configuration it cannot run; not restarted)"
+            return False
+        window = self.config.restart_window_s
+        recent = [t for t in self._recent.get(name, []) if now - t < window]
+        if len(recent) >= self.config.max_restarts:
+            self.failure = (f"{said}; it was restarted {len(recent)} times in {window:g} s "
+                            f"(at most {self.config.max_restarts}): giving up")
+            return False
+        recent.append(now)
+        self._recent[name] = recent
+        delay = min(8.0, 0.25 * 2 ** (len(recent) - 1))  # 0.25 s, 0.5 s, 1 s, ... 8 s
+        self._due[name] = now + delay
+        self.restarts.append({"process": name, "at_s": round(now - self._t0, 3), "ended": how,
+                              "last_line": last, "restart": len(recent)})
+        print(f"dynafleet run: {said}; restarting it in {delay:g} s ({len(recent)} of at most "
+              f"{self.config.max_restarts} in {window:g} s)", file=sys.stderr, flush=True)
+        return now >= self._due[name]
+
+    def supervise(self) -> str | None:
+        """See to every child once: one that died is restarted (central from its journal, an
+        agent from its checkpoint, the world from its maze; central then homes the robots), a
+        bounded number of times. Returns the reason the run must stop, or None."""
+        if self.failure is not None:
+            return self.failure
+        running = [k for k, p in self.agents.items() if p.poll() is None]
+        for k, p in list(self.agents.items()):
+            code = p.poll()
+            if code is None or code in self.AGENT_ENDS:
+                continue
+            if self._restart_due(f"agent {k}", code, f"agent_{k}.log"):
+                del self._due[f"agent {k}"]
+                self.start_agent(k, resume=self.checkpoint_path(k).exists())
+        if not running and all(p.poll() in self.AGENT_ENDS for p in self.agents.values()):
+            return self.failure  # every agent ended by itself: central's end is no failure
+        for name, log in (("world", "world.log"), ("central", "central.log")):
+            proc = self.world if name == "world" else self.central
+            code = None if proc is None else proc.poll()
+            if code is None or self.failure is not None:
+                continue
+            if self._restart_due(name, code, log):
+                del self._due[name]
+                if name == "world":
+                    self.start_world()
+                else:
+                    self.start_central()
+        if (not self._reported_slow and not self._central_alive.is_set()
+                and time.monotonic() - self._t0 > 60.0 and self.failure is None):
+            self._reported_slow = True
+            print("dynafleet run: central has not come up in 60 s (see central.log)",
+                  file=sys.stderr, flush=True)
+        return self.failure
 
     def progress_record(self) -> dict[str, Any]:
         """Per agent leg and steps, fleet totals, elapsed time and an estimate of what is left.
@@ -415,6 +507,7 @@ class Fleet:
             "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
             "real_steps_per_s": steps / wall_s if wall_s > 0 else None,
             "agent_counters": totals, "central_counters": central.get("counters", {}),
+            "restarts": self.restarts, "stopped_because": self.failure,
             "learner": lc.to_dict(),
         })
         results.write_summary(self.path("summary.json"), summary)

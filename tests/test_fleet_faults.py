@@ -206,3 +206,112 @@ def test_central_restarted_without_its_journal_agents_converge(
         assert rec["last_seq"] == r["seq"] and r["counters"]["resyncs"] >= 1
         assert rec["executed"] < r["seq"]  # the old central's steps are not in this record
     assert "is not on record: its claim" in (fleet.config.out / "central.log").read_text()
+
+
+def _child(pid: int, command: str) -> int | None:
+    """The pid of the runner's child running ``dynafleet COMMAND`` (None when there is none)."""
+    for kid in _children(pid):
+        try:
+            args = Path(f"/proc/{kid}/cmdline").read_bytes().split(b"\0")
+        except FileNotFoundError:
+            continue
+        if b"fleet.cli" in args and args[args.index(b"fleet.cli") + 1] == command.encode():
+            if _alive(kid):
+                return kid
+    return None
+
+
+def _runner(tmp_path: Path, *args: str) -> Any:
+    """``dynafleet run --json`` started in ``tmp_path`` with relative --maze and --out."""
+    import shutil
+    import subprocess
+    import sys
+
+    shutil.copy(MAZE, tmp_path / "my.maze")
+    env = dict(__import__("os").environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen(
+        [sys.executable, "-m", "fleet.cli", "run", "--maze", "my.maze", "--out", "o", "--json",
+         "--fleet", f"t{uuid.uuid4().hex[:10]}", *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=str(tmp_path), env=env)
+
+
+def _progress(proc: Any, pred: Callable[[dict[str, Any]], bool]) -> dict[str, Any]:
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        rec = json.loads(line) if line.startswith(b"{") else {}
+        if rec.get("event") == "progress" and pred(rec):
+            return rec
+    raise AssertionError("the run ended before the expected progress")
+
+
+def test_runner_restarts_dead_children_from_another_directory(tmp_path: Path) -> None:
+    """Issue 11, stalls 2 and 3: run from another directory with relative paths; kill -9 central,
+    then an agent: the runner sees each within 2 s, restarts central from its journal and the
+    agent from its checkpoint, says so, and the run finishes, every step executed once."""
+    proc = _runner(tmp_path, "--agents", "2", "--trials", "6", "--seed", "3",
+                   "--checkpoint-every", "20")
+    try:
+        _progress(proc, lambda r: r["steps"] > 40)
+        central = _child(proc.pid, "central")
+        assert central is not None
+        __import__("os").kill(central, signal.SIGKILL)
+        wait_until(lambda: (c := _child(proc.pid, "central")) is not None and c != central, 10,
+                   "the runner to restart central")
+        _progress(proc, lambda r: r["steps"] > 120)
+        agent = _child(proc.pid, "agent")
+        assert agent is not None
+        __import__("os").kill(agent, signal.SIGKILL)
+        assert proc.wait(150) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.stderr is not None
+    err = proc.stderr.read().decode()
+    lines = err.strip().splitlines()
+    assert len(lines) == 2, err
+    assert lines[0].startswith("dynafleet run: central ended (signal 9)"), err
+    assert "restarting it" in lines[0] and "restarting it" in lines[1], err
+    assert lines[1].startswith("dynafleet run: agent ") and "(signal 9)" in lines[1], err
+    out = tmp_path / "o"
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["process"] for r in summary["restarts"]][0] == "central"
+    assert len(summary["restarts"]) == 2 and summary["stopped_because"] is None
+    st = json.loads((out / "central.json").read_text())
+    for k in (0, 1):
+        res = json.loads((out / f"agent_{k}.json").read_text())
+        assert res["finished"] and st["agents"][str(k)]["last_seq"] == res["seq"]
+    assert not (REPO / "o").exists()  # nothing written into the checkout
+
+
+def test_runner_gives_up_beyond_its_restart_limit(tmp_path: Path) -> None:
+    proc = _runner(tmp_path, "--agents", "1", "--trials", "400", "--max-restarts", "0")
+    try:
+        _progress(proc, lambda r: r["steps"] > 20)
+        central = _child(proc.pid, "central")
+        assert central is not None
+        __import__("os").kill(central, signal.SIGKILL)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert rc == 1
+    assert proc.stderr is not None
+    err = proc.stderr.read().decode().strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dynafleet run: stopped: central ended"), err
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert "giving up" in summary["stopped_because"]
+
+
+def test_a_child_that_cannot_start_is_reported_at_once(
+        make_fleet: Callable[..., runner.Fleet]) -> None:
+    import time
+
+    fleet = make_fleet(agents=1, trials=1)
+    fleet.supervising = True
+    fleet.central_args = lambda: ["central", "--grace", "-1"]  # type: ignore[method-assign]
+    t0 = time.monotonic()
+    fleet.start()
+    fleet.wait_agents(60)
+    assert time.monotonic() - t0 < 20
+    assert fleet.failure is not None and fleet.failure.startswith("central ended (exit 2)")
+    assert "needs --maze" in fleet.failure and "not restarted" in fleet.failure

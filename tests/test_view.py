@@ -686,3 +686,41 @@ def test_page_draws_streamed_tables_and_each_camera_frame(browser: Browser,
         assert last["width"] == 160 and last["height"] == 120
         page.screenshot(tmp_path / "tables_and_camera.png")
         assert not page.errors(), page.errors()
+
+
+def test_idle_connections_time_out_and_connections_are_bounded(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 11, item 7: 400 idle connections once made 400 threads in the runner. Now each
+    connection has an idle timeout and at most MAX_CONNECTIONS are served at once; the rest get
+    503 at once, and the page still answers once the idle ones are gone."""
+    import socket
+
+    from fleet.view import server as srv
+
+    monkeypatch.setattr(srv._Handler, "timeout", 2.0)
+    monkeypatch.setattr(srv._Server, "max_connections", 8)
+    state = ViewState()
+    with ViewServer(state, "127.0.0.1", 0) as view:
+        threads_before = threading.active_count()
+        idle = [socket.create_connection(("127.0.0.1", view.port)) for _ in range(40)]
+        try:
+            httpd = view._httpd
+            assert httpd is not None
+            wait_until(lambda: httpd.refused >= 32, 20, "the server to refuse the extra ones")
+            refused = []
+            for s in idle[8:]:
+                s.settimeout(5)
+                refused.append(s.recv(200))
+            assert all(r.startswith(b"HTTP/1.1 503") for r in refused), refused
+            assert threading.active_count() <= threads_before + 8 + 2
+            # the idle ones are closed by the server after its timeout: recv sees EOF
+            for s in idle[:8]:
+                s.settimeout(5)
+                assert s.recv(100) == b""
+        finally:
+            for s in idle:
+                s.close()
+        wait_until(lambda: threading.active_count() <= threads_before + 1, 10,
+                   "the connection threads to end")
+        with urllib.request.urlopen(view.url + "state", timeout=5) as r:
+            assert r.status == 200

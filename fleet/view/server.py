@@ -26,6 +26,10 @@ from fleet.view.state import ViewState
 PAGE_PATH = Path(__file__).with_name("page.html")
 #: An SSE comment is sent this often on a quiet stream so proxies and browsers keep it open.
 KEEPALIVE_S = 10.0
+#: A connection that sends no request (or reads nothing of a stream) for this long is closed.
+IDLE_TIMEOUT_S = 15.0
+#: Connections served at once (each holds a thread); more are answered 503 and closed.
+MAX_CONNECTIONS = 32
 LOOPBACK_NAMES = ("localhost", "localhost.localdomain", "ip6-localhost")
 
 
@@ -55,17 +59,49 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]
 
 
 class _Server(http.server.ThreadingHTTPServer):
-    """One thread per connection (an event stream holds its own); ``view`` is its owner."""
+    """One thread per connection (an event stream holds its own), at most
+    :data:`MAX_CONNECTIONS` at once; ``view`` is its owner."""
 
     daemon_threads = True
     allow_reuse_address = True
     view: ViewServer
+    max_connections = MAX_CONNECTIONS
+    request_queue_size = 128  # the listen backlog: a burst is accepted (and refused) at once
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self._slots = threading.BoundedSemaphore(self.max_connections)
+        self.refused = 0
+
+    def process_request(self, request: Any, client_address: Any) -> None:
+        if not self._slots.acquire(blocking=False):  # full: no thread for this one
+            self.refused += 1
+            try:
+                request.settimeout(1.0)
+                request.sendall(b"HTTP/1.1 503 Service Unavailable\r\nContent-Length: 0\r\n"
+                                b"Connection: close\r\nRetry-After: 5\r\n\r\n")
+            except OSError:
+                pass
+            self.shutdown_request(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except Exception:
+            self._slots.release()
+            raise
+
+    def process_request_thread(self, request: Any, client_address: Any) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
 
 
 class _Handler(http.server.BaseHTTPRequestHandler):
     """The page, ``/state``, ``/events`` and ``/camera.jpg``; every other method refused."""
 
     server: _Server
+    timeout = IDLE_TIMEOUT_S  # per connection: an idle one is closed, its thread freed
     protocol_version = "HTTP/1.1"
     server_version = "dynafleet-view"
     sys_version = ""

@@ -46,6 +46,8 @@ def check_endpoint(endpoint: str) -> str:
     host, _, port = rest.rpartition(":")
     if proto not in ("tcp", "udp", "tls", "quic", "ws") or not host or not port.isdigit():
         raise ValueError(f"endpoint must look like tcp/HOST:PORT, got {endpoint!r}")
+    if not 0 < int(port) < 65536:
+        raise ValueError(f"endpoint {endpoint!r}: port must be in 1..65535")
     return endpoint
 
 
@@ -127,7 +129,7 @@ def build_config(settings: dict[str, Any], config_file: str | Path | None = None
     try:
         conf = zenoh.Config.from_file(str(p))
     except Exception as exc:
-        raise ValueError(f"zenoh config file {p} is not valid: {exc}") from None
+        raise ValueError(f"zenoh config file {p} is not valid: {_one_line(exc)}") from None
     for path, value in settings.items():
         if path not in explicit:
             try:
@@ -138,6 +140,18 @@ def build_config(settings: dict[str, Any], config_file: str | Path | None = None
                 continue
         conf.insert_json5(path, json.dumps(value))
     return conf
+
+
+def _one_line(exc: Exception) -> str:
+    """Zenoh's multi-line parse error as one line: where, and what was expected."""
+    import re
+
+    lines = [x.strip() for x in str(exc).strip().splitlines() if x.strip()]
+    where = next((x[3:].strip() for x in lines if x.startswith("-->")), "")
+    what = [re.sub(r" at /\S+$", "", x.lstrip("= ").strip()) for x in lines if x.startswith("= ")]
+    if not what:
+        return re.sub(r" at /\S+", "", " ".join(lines))
+    return (f"line:col {where}: " if where else "") + "; ".join(what)
 
 
 def router_config(listen: list[str], config_file: str | Path | None = None,

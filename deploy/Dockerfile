@@ -1,4 +1,4 @@
-# The dynafleet image for central and agents (the router uses eclipse/zenoh).
+# The dynafleet image for the router, central and agents (one eclipse-zenoh version for all).
 FROM python:3.11-slim
 WORKDIR /app
 COPY pyproject.toml README.md ./

@@ -27,6 +27,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("fleet.commands:agent_cli", "one robot agent process"),
     "world": ("fleet.commands:world_cli", "the pybullet world process"),
     "router": ("fleet.commands:router_cli", "a zenoh router, for fleets across machines"),
+    "secure-config": ("fleet.secure:cli_main", "one credential per process, access control "
+                      "per key, optional mutual TLS"),
     "stop": ("fleet.commands:stop_cli", "raise or release the fleet's emergency stop"),
     "plot": ("fleet.plots:cli_main", "figures from recorded results"),
 }

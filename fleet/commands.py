@@ -205,10 +205,15 @@ def router_cli(argv: list[str]) -> int:
     a = p.parse_args(argv)
     net = config_from(NetConfig, given(a, "net."))
     listen = tuple(a.listen) if a.listen else NetConfig.connect
+    import zenoh
+
     try:
         return serve_router(list(listen), a.zenoh_config, net.lease_ms)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    except zenoh.ZError as exc:  # e.g. the port is taken, a certificate cannot be read
+        raise UsageError(f"cannot listen on {', '.join(listen)}: "
+                         f"{' '.join(str(exc).split())[:300]}") from None
 
 
 # -- stop ---------------------------------------------------------------------------------------

@@ -93,6 +93,9 @@ class RunConfig:
     """Physical executor: cruise wheel speed, rad/s."""
     step_timeout_s: float | None = None
     """Agents' step query timeout (default: the agent's; 5 s with the physical executor)."""
+    secure: bool = False
+    """Every process with its own credential, access control per key and mutual TLS
+    (generated into OUT/secure, DESIGN §14)."""
     max_restarts: int = 5
     """A child that dies is restarted (central from its journal, an agent from its checkpoint)
     at most this many times within restart_window_s; once more and the run stops (0: never)."""
@@ -125,6 +128,12 @@ class RunConfig:
             raise ValueError("an external router needs --router ENDPOINT")
         if self.router is not None:
             check_endpoint(self.router)
+        if self.secure and (self.zenoh_config is not None or self.external_router):
+            raise ValueError("--secure makes every process's zenoh configuration itself; it "
+                             "goes with neither --zenoh-config nor --external-router")
+        if self.secure and self.router is not None and not self.router.startswith("tls/"):
+            raise ValueError(f"--secure listens on TLS only: --router must be tls/HOST:PORT, "
+                             f"got {self.router!r}")
         if not 0 <= self.max_restarts <= 1000:
             raise ValueError(f"max_restarts must be in 0..1000, got {self.max_restarts}")
         if not 1.0 <= self.restart_window_s <= 86400.0:

@@ -79,6 +79,12 @@ def preflight(config: RunConfig) -> Maze:
     maze = load_maze(config.maze)
     if config.agents > len(maze.starts):
         raise MazeError(f"maze {maze.name} has {len(maze.starts)} starts, not {config.agents}")
+    if config.secure:
+        try:
+            import cryptography  # noqa: F401
+        except ImportError:
+            raise _usage("--secure needs the cryptography package (pip install cryptography)"
+                         ) from None
     if config.zenoh_config is not None:
         try:
             build_config(router_settings(["tcp/127.0.0.1:7447"]), config.zenoh_config)

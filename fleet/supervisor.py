@@ -67,7 +67,11 @@ class Fleet:
         #: config resolve as they would for the runner itself).
         self.cwd = Path.cwd()
         self.endpoint = config.router or tcp_endpoint(free_port())
+        if config.secure and config.router is None:
+            self.endpoint = "tls/" + self.endpoint.partition("/")[2]
         config.out.mkdir(parents=True, exist_ok=True)
+        #: ``--secure``: this run's credentials and certificates (:mod:`fleet.secure`).
+        self.secure_files: Any = None
         self.session: Any = None
         self.central: subprocess.Popen[bytes] | None = None
         self.world: subprocess.Popen[bytes] | None = None
@@ -107,11 +111,32 @@ class Fleet:
         return self.path(f"agent_{k}.ckpt")
 
     # -- zenoh ------------------------------------------------------------------------------
+    def secure(self) -> Any:
+        """``--secure``: one credential per process, access control per key and mutual TLS,
+        generated afresh into ``OUT/secure`` (:func:`fleet.secure.generate`)."""
+        if self.secure_files is None:
+            from fleet.secure import generate
+
+            c = self.config
+            self.secure_files = generate(self.path("secure"), c.agents, c.fleet, tls=True,
+                                         endpoint=self.endpoint)
+        return self.secure_files
+
+    def zenoh_config_of(self, role: str) -> Path | None:
+        """The zenoh file of process ``role`` (``router``, ``central``, ``world``, ``agent-K``,
+        ``monitor``): its own with ``--secure``, else the user's ``--zenoh-config``."""
+        if not self.config.secure:
+            return self.config.zenoh_config
+        files = self.secure()
+        return Path(files.router) if role == "router" else Path(files.client(role))
+
     def open(self) -> None:
         import zenoh
 
         c = self.config
-        if c.external_router:
+        if c.secure:
+            conf = router_config([self.endpoint], self.zenoh_config_of("router"), c.lease_ms)
+        elif c.external_router:
             conf = client_config([self.endpoint], c.zenoh_config, c.lease_ms)
         else:
             conf = router_config([self.endpoint], c.zenoh_config, c.lease_ms)
@@ -175,22 +200,23 @@ class Fleet:
                                 stderr=subprocess.STDOUT, env=child_env(), cwd=str(self.cwd),
                                 start_new_session=True)
 
-    def net(self) -> NetConfig:
-        """How every child reaches the fleet: the run's router and fleet name."""
+    def net(self, role: str = "monitor") -> NetConfig:
+        """How child ``role`` reaches the fleet: the run's router, fleet name and its zenoh
+        file (its own credential with ``--secure``)."""
         c = self.config
-        return NetConfig(c.fleet, (self.endpoint,), c.zenoh_config, c.lease_ms)
+        return NetConfig(c.fleet, (self.endpoint,), self.zenoh_config_of(role), c.lease_ms)
 
     def world_config(self) -> WorldConfig:
         """The world process of the physical executor (lock-step, robots on the maze starts)."""
         c = self.config
-        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net(), image=c.image,
+        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net("world"), image=c.image,
                            camera_hz=c.camera_hz, seed=c.seed)
 
     def central_config(self) -> CentralConfig:
         c = self.config
         physical = c.executor == "physical"
         return CentralConfig(
-            maze=None if physical else c.maze, net=self.net(), preset=c.preset,
+            maze=None if physical else c.maze, net=self.net("central"), preset=c.preset,
             agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
             journal_sync=c.journal_sync,
             executor=c.executor, status_file=self.path("central.json"), link=c.link,
@@ -202,7 +228,8 @@ class Fleet:
         timeout = c.step_timeout_s or (5.0 if c.executor == "physical"
                                        else AgentConfig.step_timeout_s)
         return AgentConfig(
-            agent_id=k, trials=c.trials, net=self.net(), learner=c.learner(), seed=c.seed,
+            agent_id=k, trials=c.trials, net=self.net(f"agent-{k}"), learner=c.learner(),
+            seed=c.seed,
             run=c.run, coop_loss=LossSpec(c.loss, c.delay_s, c.duplicate),
             step_loss=c.step_loss, checkpoint=self.checkpoint_path(k),
             checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
@@ -234,9 +261,11 @@ class Fleet:
         self.agents[k] = self.spawn(self.agent_args(k, resume), f"agent_{k}.log")
 
     #: What a run leaves in OUT; a new run replaces them (never other files).
-    RUN_FILES = ("central.journal", "central.json", "central.log", "world.log", "legs.csv",
-                 "summary.json", "agent_*.ckpt", "agent_*.json", "agent_*.log", "tables/*.npz",
-                 "camera/*.png", "camera/*.gif", "camera/*.npz", "config/*.json")
+    RUN_FILES = ("secure/*.json5", "secure/credentials.txt", "secure/tls/*",
+                 "central.journal", "central.json", "central.log", "world.log", "legs.csv",
+                 "summary.json", "agent_*.ckpt", "agent_*.ckpt.prev", "agent_*.json",
+                 "agent_*.log", "tables/*.npz", "camera/*.png", "camera/*.gif", "camera/*.npz",
+                 "config/*.json")
 
     def clear_previous(self) -> int:
         """Remove a previous run's files from OUT (its journal would otherwise be replayed by

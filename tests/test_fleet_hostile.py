@@ -2,7 +2,8 @@
 
 Random bytes, truncated and oversized messages, wrong versions, out-of-grid cells, NaN/inf
 values and valid-looking messages with another agent's id: no process crashes, no table changes,
-rejection counters rise. A client without credentials is refused by deploy/'s secure router.
+rejection counters rise. A client without credentials is refused by a generated secure router
+(tests/test_fleet_secure.py holds the roles' tests).
 """
 
 from __future__ import annotations
@@ -293,17 +294,19 @@ def test_fleet_finishes_while_flooded(tmp_path: Path) -> None:
         fleet.close()
 
 
-def test_secure_router_refuses_a_client_without_credentials() -> None:
-    ep = tcp_endpoint(free_port())
-    conf = build_config({"listen/endpoints": [ep], "mode": "router"},
-                        REPO / "deploy" / "zenoh-router-secure.json5")
-    conf.insert_json5("transport/auth/usrpwd/dictionary_file",
-                      json.dumps(str(REPO / "deploy" / "credentials.txt")))
+def test_secure_router_refuses_a_client_without_credentials(tmp_path: Path) -> None:
+    """The generated secure configuration (dynafleet secure-config): no credentials or a wrong
+    password is refused; the monitor's puts are dropped, agent 0's reach central."""
+    from fleet.secure import generate
 
-    def client(file: str | None, user: str | None = None, password: str | None = None) -> Any:
+    ep = tcp_endpoint(free_port())
+    files = generate(tmp_path / "s", 2, "sec", endpoint=ep)
+    conf = build_config({"listen/endpoints": [ep], "mode": "router"}, files.router)
+
+    def client(role: str | None, user: str | None = None, password: str | None = None) -> Any:
         s = client_settings([ep])
         s["connect/timeout_ms"] = 1500
-        c = build_config(s, REPO / "deploy" / file if file else None)
+        c = build_config(s, files.client(role) if role else None)
         if user is not None:
             c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
@@ -313,21 +316,20 @@ def test_secure_router_refuses_a_client_without_credentials() -> None:
         with pytest.raises(zenoh.ZError):
             client(None)
         with pytest.raises(zenoh.ZError):
-            client(None, "agent", "wrong-password")
+            client(None, "agent-0", "wrong-password")
         got: list[str] = []
         done = threading.Event()
-        with client("zenoh-client-agent.json5") as agent, \
-                client("zenoh-client-central.json5") as central, \
-                client(None, "monitor", "change-me-monitor") as monitor:
+        with client("agent-0") as agent, client("central") as central, \
+                client("monitor") as monitor:
             def on(s: Any) -> None:
                 got.append(bytes(s.payload.to_bytes()).decode())
                 if "agent" in got:
                     done.set()
-            sub = central.declare_subscriber("dynafleet/sec/**", on)
+            sub = central.declare_subscriber("dynafleet/sec/progress/*", on)
             ok = False
             for _ in range(200):  # the subscription reaches the router: retry until it does
-                monitor.put("dynafleet/sec/m", b"monitor")  # access control drops it
-                agent.put("dynafleet/sec/a", b"agent")
+                monitor.put("dynafleet/sec/progress/0", b"monitor")  # access control drops it
+                agent.put("dynafleet/sec/progress/0", b"agent")
                 if done.wait(0.05):
                     ok = True
                     break

@@ -121,3 +121,14 @@ def test_relative_paths_are_the_users(tmp_path: Path, monkeypatch: pytest.Monkey
                   zenoh_config=Path("z.json5")).resolved()
     assert c.maze == tmp_path / "my.maze" and c.out == tmp_path / "o"
     assert c.zenoh_config == tmp_path / "z.json5"
+
+
+def test_router_on_a_busy_port(listening: int) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "fleet.cli", "router", "--listen",
+                        f"tcp/127.0.0.1:{listening}"], capture_output=True, text=True,
+                       timeout=60, cwd=str(REPO))
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "Address already in use" in err[0], err

@@ -1,0 +1,285 @@
+"""``dynafleet secure-config``: one credential per process and access control per key (DESIGN §14).
+
+:func:`generate` writes, for a fleet of N agents, into one directory:
+
+- ``credentials.txt``: the router's ``user:password`` dictionary, one line per process
+  (``central``, ``world``, ``agent-0`` ... ``agent-N-1``, ``monitor``, ``operator``), each
+  password 256 random bits (:func:`secrets.token_urlsafe`), the file readable by its owner only;
+- ``router.json5``: the router's zenoh configuration: user/password authentication against that
+  dictionary, and access control that denies by default and allows each identity only its own
+  keys of the layout ``dynafleet/<fleet>/...`` (DESIGN §10.6): :func:`acl`;
+- ``central.json5``, ``world.json5``, ``agent-K.json5``, ``monitor.json5``, ``operator.json5``:
+  each process's client configuration with its own user and password;
+- with ``tls``: ``tls/ca.pem``, and a certificate and private key per process signed by that CA
+  (the router's names the hosts it is reached by), mutual TLS switched on everywhere and
+  ``tls/`` endpoints only. The CA's private key is not kept: to add a process, generate anew.
+  The access-control subjects then match the certificate's common name as well as the user.
+
+Ingress (what a process may send into the router) is where the roles are enforced: agent K may
+query only ``central/{step,hello,leave}/K``, put only ``coop/{discovery,value}/K``,
+``progress/K`` and ``view/agent/K``, and declare only its own liveliness token; only central may
+declare the ``central/**`` queryables and reply on them, only the world its ``world/**`` ones;
+the monitor may only subscribe and query ``central/status`` (the operator also
+``central/estop``). Egress (what the router forwards to a process) is open within the fleet's
+keys: a process only receives what its own allowed declarations and queries ask for.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import secrets
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fleet.wire import messages as m
+
+MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+            "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+WATCH = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def roles(agents: int) -> list[str]:
+    """Every process's identity, in the order the files are written."""
+    return ["central", "world", *[f"agent-{k}" for k in range(agents)], "monitor", "operator"]
+
+
+def _rule(rid: str, messages: list[str], keys: list[str], flow: str = "ingress") -> dict[str, Any]:
+    return {"id": rid, "messages": messages, "flows": [flow], "permission": "allow",
+            "key_exprs": keys}
+
+
+def acl(fleet: str, agents: int, tls: bool) -> dict[str, Any]:
+    """The router's ``access_control`` section for ``fleet`` (see the module docstring)."""
+    m.check_fleet(fleet)
+    p = f"dynafleet/{fleet}"
+    rules = [
+        _rule("egress", MESSAGES, [f"{p}/**"], "egress"),
+        _rule("central_serve", ["declare_queryable", "reply"], [f"{p}/central/**"]),
+        _rule("central_watch", WATCH, [f"{p}/**"]),
+        _rule("central_token", ["liveliness_token"], [f"{p}/alive/central"]),
+        _rule("central_world", ["query"], [f"{p}/world/info", f"{p}/world/step"]),
+        _rule("central_put", ["put"], [f"{p}/view/camera", f"{p}/world/wheels"]),
+        _rule("world_serve", ["declare_queryable", "reply"],
+              [f"{p}/world/info", f"{p}/world/step"]),
+        _rule("world_put", ["put"], [f"{p}/world/frames", f"{p}/world/debug/poses"]),
+        _rule("world_watch", ["declare_subscriber"], [f"{p}/world/wheels"]),
+        _rule("world_token", ["liveliness_token"], [f"{p}/alive/world"]),
+        _rule("agent_watch", ["declare_subscriber"],
+              [f"{p}/coop/discovery/*", f"{p}/coop/value/*"]),
+        _rule("agent_watch_central", ["declare_liveliness_subscriber", "liveliness_query"],
+              [f"{p}/alive/central"]),
+        _rule("monitor_watch", WATCH, [f"{p}/**"]),
+        _rule("monitor_status", ["query"], [f"{p}/central/status"]),
+        _rule("operator_estop", ["query"], [f"{p}/central/estop"]),
+    ]
+    policies = [
+        {"rules": ["egress", "central_serve", "central_watch", "central_token", "central_world",
+                   "central_put"], "subjects": ["central"]},
+        {"rules": ["egress", "world_serve", "world_put", "world_watch", "world_token"],
+         "subjects": ["world"]},
+        {"rules": ["egress", "monitor_watch", "monitor_status"], "subjects": ["monitor"]},
+        {"rules": ["egress", "monitor_watch", "monitor_status", "operator_estop"],
+         "subjects": ["operator"]},
+    ]
+    for k in range(agents):
+        rules += [
+            _rule(f"agent{k}_query", ["query"], [f"{p}/central/step/{k}", f"{p}/central/hello/{k}",
+                                                 f"{p}/central/leave/{k}"]),
+            _rule(f"agent{k}_put", ["put"], [f"{p}/coop/discovery/{k}", f"{p}/coop/value/{k}",
+                                             f"{p}/progress/{k}", f"{p}/view/agent/{k}"]),
+            _rule(f"agent{k}_token", ["liveliness_token"], [f"{p}/alive/agent/{k}"]),
+        ]
+        policies.append({"rules": ["egress", "agent_watch", "agent_watch_central",
+                                   f"agent{k}_query", f"agent{k}_put", f"agent{k}_token"],
+                         "subjects": [f"agent-{k}"]})
+    subjects = []
+    for role in roles(agents):
+        subject: dict[str, Any] = {"id": role, "usernames": [role]}
+        if tls:
+            subject["cert_common_names"] = [role]
+        subjects.append(subject)
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+@dataclass(frozen=True)
+class SecureFiles:
+    """What :func:`generate` wrote (paths as written, on this machine)."""
+
+    dir: Path
+    router: Path
+    clients: dict[str, Path]
+    endpoint: str
+    tls: bool
+
+    def client(self, role: str) -> Path:
+        return self.clients[role]
+
+
+def _write(path: Path, text: str, secret: bool = False) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if secret else 0o644)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def _json5(comment: str, doc: dict[str, Any]) -> str:
+    return "".join(f"// {line}\n" for line in comment.splitlines()) + json.dumps(doc, indent=2) \
+        + "\n"
+
+
+def _certificates(tls_dir: Path, names: list[str], hosts: list[str], days: int) -> None:
+    """A CA and, per name, a key and a certificate it signed (EC P-256); the router's
+    certificate names ``hosts``. Needs the ``cryptography`` package."""
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+    start, end = now - datetime.timedelta(minutes=5), now + datetime.timedelta(days=days)
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "dynafleet fleet CA")])
+    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name)
+          .public_key(ca_key.public_key()).serial_number(x509.random_serial_number())
+          .not_valid_before(start).not_valid_after(end)
+          .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                       content_commitment=False, key_encipherment=False,
+                                       data_encipherment=False, key_agreement=False,
+                                       encipher_only=False, decipher_only=False), critical=True)
+          .sign(ca_key, hashes.SHA256()))
+    _write(tls_dir / "ca.pem", ca.public_bytes(serialization.Encoding.PEM).decode())
+    for name in names:
+        key = ec.generate_private_key(ec.SECP256R1())
+        sans: list[x509.GeneralName] = [x509.DNSName(name)]
+        if name == "router":
+            for h in hosts:
+                try:
+                    sans.append(x509.IPAddress(ipaddress.ip_address(h)))
+                except ValueError:
+                    sans.append(x509.DNSName(h))
+        cert = (x509.CertificateBuilder()
+                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name)]))
+                .issuer_name(ca_name).public_key(key.public_key())
+                .serial_number(x509.random_serial_number())
+                .not_valid_before(start).not_valid_after(end)
+                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+                .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                      ExtendedKeyUsageOID.CLIENT_AUTH]),
+                               critical=False)
+                .sign(ca_key, hashes.SHA256()))
+        _write(tls_dir / f"{name}.pem", cert.public_bytes(serialization.Encoding.PEM).decode())
+        _write(tls_dir / f"{name}.key", key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption()).decode(), secret=True)
+
+
+def generate(out: Path, agents: int, fleet: str, *, tls: bool = False,
+             endpoint: str | None = None, hosts: tuple[str, ...] = (),
+             mount: Path | None = None, days: int = 365) -> SecureFiles:
+    """Write the fleet's credentials and zenoh configurations into ``out`` (see the module
+    docstring). ``endpoint``: where the router listens and the clients connect (default
+    ``tcp/localhost:7447``, ``tls/localhost:7447`` with TLS; a command line's ``--listen`` and
+    ``--router`` override it). ``mount``: the directory as the processes will see it (a
+    container's mount point), used in the files' paths; default ``out`` itself."""
+    from fleet.wire.session import check_endpoint
+
+    m.check_fleet(fleet)
+    if not 1 <= agents <= m.MAX_AGENTS:
+        raise ValueError(f"agents must be in 1..{m.MAX_AGENTS}, got {agents}")
+    if not 1 <= days <= 3650:
+        raise ValueError(f"days must be in 1..3650, got {days}")
+    proto = "tls" if tls else "tcp"
+    endpoint = check_endpoint(endpoint or f"{proto}/localhost:7447")
+    if endpoint.partition("/")[0] != proto:
+        raise ValueError(f"endpoint {endpoint!r} must be a {proto}/ endpoint"
+                         + (" (--tls: TLS endpoints only)" if tls else ""))
+    out = out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    seen = (mount or out)
+    names = roles(agents)
+    passwords = {r: secrets.token_urlsafe(32) for r in names}
+    _write(out / "credentials.txt", "".join(f"{r}:{pw}\n" for r, pw in passwords.items()),
+           secret=True)
+    tls_conf: dict[str, Any] = {}
+    if tls:
+        host = endpoint.partition("/")[2].rpartition(":")[0].strip("[]")
+        all_hosts = list(dict.fromkeys(["localhost", "127.0.0.1", host, *hosts]))
+        (out / "tls").mkdir(exist_ok=True)
+        _certificates(out / "tls", ["router", *names], all_hosts, days)
+        tls_conf = {"root_ca_certificate": str(seen / "tls" / "ca.pem"), "enable_mtls": True}
+    base = {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+    router: dict[str, Any] = {
+        "mode": "router", "listen": {"endpoints": [endpoint]}, **base,
+        "transport": {"auth": {"usrpwd": {"dictionary_file": str(seen / "credentials.txt")}}},
+        "access_control": acl(fleet, agents, tls)}
+    if tls:
+        router["transport"]["link"] = {"protocols": ["tls"], "tls": {
+            **tls_conf, "listen_certificate": str(seen / "tls" / "router.pem"),
+            "listen_private_key": str(seen / "tls" / "router.key")}}
+    head = (f"dynafleet secure-config: fleet {fleet!r}, {agents} agents"
+            f"{', mutual TLS' if tls else ''} (DESIGN §14). Generated: keep this directory "
+            f"private.")
+    _write(out / "router.json5", _json5(head + "\nThe router: dynafleet router --zenoh-config "
+                                        "THIS (or zenohd -c THIS).", router))
+    clients = {}
+    for role in names:
+        doc: dict[str, Any] = {
+            "mode": "client", "connect": {"endpoints": [endpoint]}, **base,
+            "transport": {"auth": {"usrpwd": {"user": role, "password": passwords[role]}}}}
+        if tls:
+            doc["transport"]["link"] = {"tls": {
+                **tls_conf, "connect_certificate": str(seen / "tls" / f"{role}.pem"),
+                "connect_private_key": str(seen / "tls" / f"{role}.key")}}
+        clients[role] = out / f"{role}.json5"
+        _write(clients[role], _json5(head + f"\nThe {role} process: --zenoh-config THIS.", doc),
+               secret=True)
+    return SecureFiles(out, out / "router.json5", clients, endpoint, tls)
+
+
+def cli_main(argv: list[str]) -> int:
+    from fleet.options import Parser, UsageError, positive_int
+
+    p = Parser(prog="dynafleet secure-config",
+               description="One credential per process, access control per key, and with "
+                           "--tls a CA and certificates for mutual TLS.")
+    p.add_argument("--agents", type=positive_int, required=True, help="agents of the fleet")
+    p.add_argument("--fleet", required=True, help="fleet name (keys dynafleet/<fleet>/...)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="directory to write (made private: mode 700)")
+    p.add_argument("--tls", action="store_true",
+                   help="mutual TLS: a CA, router and client certificates, tls/ endpoints only")
+    p.add_argument("--endpoint", default=None, metavar="ENDPOINT",
+                   help="where the router listens and clients connect (default "
+                        "tcp/localhost:7447, tls/localhost:7447 with --tls)")
+    p.add_argument("--host", action="append", default=[], metavar="NAME",
+                   help="--tls: another name or address of the router (repeatable)")
+    p.add_argument("--mount", type=Path, default=None, metavar="DIR",
+                   help="the directory as the processes see it (a container's mount point)")
+    p.add_argument("--days", type=positive_int, default=365, help="certificate validity")
+    a = p.parse_args(argv)
+    if a.tls:
+        try:
+            import cryptography  # noqa: F401
+        except ImportError:
+            raise UsageError("--tls needs the cryptography package "
+                             "(pip install cryptography)") from None
+    try:
+        files = generate(a.out, a.agents, a.fleet, tls=a.tls, endpoint=a.endpoint,
+                         hosts=tuple(a.host), mount=a.mount, days=a.days)
+    except (ValueError, OSError) as exc:
+        raise UsageError(str(exc)) from None
+    print(f"dynafleet secure-config: wrote {files.router.name}, credentials.txt, "
+          f"{len(files.clients)} client configs{' and tls/' if a.tls else ''} into {files.dir} "
+          f"(router on {files.endpoint})", file=sys.stdout)
+    return 0

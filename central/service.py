@@ -268,9 +268,11 @@ class StepService:
         with self.lock:
             k = msg.sender
             rec = self.records[k]
+            changed = False
             if msg.resume and msg.cell != (-1, -1) and not rec.joined:
                 why = self.claim_problem(k, msg.cell, msg.seq)
                 if why is None:
+                    changed = True
                     rec.cell, rec.last_seq, rec.last_reply = msg.cell, msg.seq, None
                     self.counters["claims_accepted"] = self.counters.get("claims_accepted", 0) + 1
                     self._say(k, f"central: agent {k} is not on record: its claim (seq "
@@ -284,9 +286,11 @@ class StepService:
                 self.counters["claims_overruled"] = self.counters.get("claims_overruled", 0) + 1
                 self._say(k, f"central: agent {k} says seq {msg.seq} at {msg.cell}; central's "
                              f"record (seq {rec.last_seq} at {rec.cell}) stands")
+            before = (rec.on_floor, rec.joined, rec.finished)
             rec.on_floor, rec.joined, rec.finished = True, True, False
             self.executor.place(k, rec.cell)
-            self._log_join(k, rec)
+            if before != (True, True, False) or changed:  # a repeated hello journals nothing
+                self._log_join(k, rec)
             return m.Assign(m.CENTRAL_ID, msg.seq, k, self.grid_shape[0], self.grid_shape[1],
                             rec.start, rec.cell, rec.last_seq, self.n_agents)
 

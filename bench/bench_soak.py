@@ -1,0 +1,210 @@
+"""Soak: the fleet under loss, a hostile flood and kill -9, for a bounded time (issue 11).
+
+4 agents on ``mazes/random20x20.maze`` (``--maze``), 30 % loss on the cooperation channels and
+30 % on the step channel (requests and, independently, replies), a hostile client flooding
+every fleet key (puts) and every central queryable (queries) with bad and forged messages, and
+every 20-60 s a ``kill -9`` of a random agent (4 in 5) or of central (1 in 5), which the runner's
+supervisor restarts (central from its journal, the agent from its checkpoint). The agents have
+more trials than the time allows; at the end the fleet is stopped (SIGTERM) and this reports:
+legs finished, steps executed exactly once (central's journal against the agents' final step
+numbers: every agent's journaled seqs are 1..n, each once, and n is the agent's own seq, or
+one less when a step was in flight at the stop),
+restarts, rejected messages, and the processes' memory (RSS) at the start and at the end.
+
+Not in CI. Run: ``.venv/bin/python -m bench.bench_soak [--minutes 20] [--seed 1]`` (prints a
+Markdown table for BENCHMARKS.md; ``--minutes 2`` for a short try).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import signal
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from bench.machine import describe
+from fleet.runner import Fleet, RunConfig
+from fleet.wire import messages as m
+from fleet.wire.journal import read_journal
+from fleet.wire.session import client_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def rss_mib(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return None
+
+
+def memory(fleet: Fleet) -> dict[str, float | None]:
+    import os
+
+    out: dict[str, float | None] = {"runner (router)": rss_mib(os.getpid())}
+    if fleet.central is not None:
+        out["central"] = rss_mib(fleet.central.pid)
+    for k, p in sorted(fleet.agents.items()):
+        out[f"agent {k}"] = rss_mib(p.pid)
+    return out
+
+
+def hostile(shape: tuple[int, int], rng: np.random.Generator) -> list[bytes]:
+    rows, cols = shape
+    out = [bytes(rng.integers(0, 256, int(n), dtype=np.uint8)) for n in rng.integers(1, 300, 6)]
+    good = m.encode(m.ValueMsg(1, 10**15, (1, 1), 1, 0.5))
+    out += [good[:5], b"\x00" * (m.MAX_MESSAGE_BYTES + 1), b"", msgpack.packb([1, 2])]
+
+    def raw(**f: Any) -> bytes:
+        d: dict[str, Any] = {"v": 1, "t": "value", "s": 1, "q": int(rng.integers(10**9)),
+                             "cell": [1, 1], "action": 1, "value": 0.5}
+        d.update(f)
+        return bytes(msgpack.packb(d))
+
+    out += [raw(v=9), raw(cell=[rows, 0]), raw(value=math.nan), raw(value=math.inf),
+            raw(action=7), raw(s=37), raw(t="step", cell=[0, 0], action=0),
+            raw(t="hello", resume=True, cell=[0, 0]),
+            m.encode(m.StepRequest(0, 10**9, (0, 0), 1)),  # a seq from nowhere
+            m.encode(m.Hello(0, 10**9, True, (rows - 1, cols - 1))),  # a far-fetched claim
+            m.encode(m.StepReply(m.CENTRAL_ID, 5, 0, 2, (0, 0), False, 2, True, "stale", 10**12))]
+    return out
+
+
+def flood(endpoint: str, fleet: str, agents: int, shape: tuple[int, int],
+          stop: threading.Event, sent: list[int]) -> None:
+    import zenoh
+
+    rng = np.random.default_rng(99)
+    payloads = hostile(shape, rng)
+    with zenoh.open(client_config([endpoint])) as s:
+        keys = [key for k in range(agents) for key in m.all_keys(fleet, k)]
+        while not stop.is_set():
+            for key in keys:
+                p = payloads[int(rng.integers(len(payloads)))]
+                if "/central/" in key:
+                    list(s.get(key, payload=p, timeout=0.2))
+                else:
+                    s.put(key, p)
+                sent[0] += 1
+                if stop.is_set():
+                    break
+            stop.wait(0.05)
+
+
+def exactly_once(out: Path, agents: int) -> dict[str, Any]:
+    steps: dict[int, list[int]] = {k: [] for k in range(agents)}
+    for e in read_journal(out / "central.journal"):
+        if e.get("e") == "step":
+            steps[int(e["a"])].append(int(e["q"]))
+    rows = {}
+    ok = True
+    for k in range(agents):
+        res = json.loads((out / f"agent_{k}.json").read_text())
+        seqs = steps[k]
+        # The agent's seq counts a step in flight when it was stopped (never answered).
+        good = seqs == list(range(1, len(seqs) + 1)) and len(seqs) in (res["seq"],
+                                                                        res["seq"] - 1)
+        ok &= good
+        rows[k] = {"journaled": len(seqs), "agent_seq": res["seq"], "once": good,
+                   "legs": res["legs_done"], "rejected": res["counters"].get("rejected", 0),
+                   "resyncs": res["counters"].get("resyncs", 0)}
+    return {"ok": ok, "agents": rows}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--minutes", type=float, default=20.0)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--maze", type=Path, default=ROOT / "mazes" / "random20x20.maze")
+    p.add_argument("--out", type=Path, default=None, help="keep the run here (default: temp)")
+    a = p.parse_args()
+    if not 0.5 <= a.minutes <= 60:
+        p.error("--minutes must be in [0.5, 60]")
+    rng = random.Random(a.seed)
+    agents = 4
+    with tempfile.TemporaryDirectory(prefix="dynafleet-soak-") as tmp:
+        out = a.out or Path(tmp) / "out"
+        cfg = RunConfig(maze=a.maze, agents=agents, trials=100_000, out=out, loss=0.3,
+                        step_loss=0.3, seed=a.seed, progress=False, checkpoint_every=50,
+                        fleet=f"soak{uuid.uuid4().hex[:6]}", max_restarts=5)
+        fleet = Fleet(cfg)
+        fleet.supervising = True
+        stop = threading.Event()
+        sent = [0]
+        kills: list[tuple[float, str]] = []
+        from fleet.core.maze import load_maze
+
+        shape = load_maze(a.maze).shape
+        t0 = time.monotonic()
+        try:
+            fleet.start()
+            if not fleet.wait_central(60):
+                raise RuntimeError("central did not come up")
+            fleet.wait_agents(20)  # warm up (and supervise)
+            mem_start = memory(fleet)
+            flooder = threading.Thread(target=flood, args=(fleet.endpoint, cfg.fleet, agents,
+                                                           shape, stop, sent), daemon=True)
+            flooder.start()
+            end = t0 + a.minutes * 60
+            next_kill = time.monotonic() + rng.uniform(20, 60)
+            while time.monotonic() < end and fleet.failure is None:
+                fleet.wait_agents(min(1.0, max(0.05, end - time.monotonic())))
+                if time.monotonic() >= next_kill:
+                    if rng.random() < 0.2 and fleet.central is not None:
+                        what, proc = "central", fleet.central
+                    else:
+                        k = rng.randrange(agents)
+                        what, proc = f"agent {k}", fleet.agents[k]
+                    if proc.poll() is None:
+                        proc.send_signal(signal.SIGKILL)
+                        kills.append((round(time.monotonic() - t0, 1), what))
+                    next_kill = time.monotonic() + rng.uniform(20, 60)
+            fleet.wait_agents(10)  # let the last restart come up
+            mem_end = memory(fleet)
+            st = fleet.status(5.0)
+        finally:
+            stop.set()
+            fleet.close()
+        wall = time.monotonic() - t0
+        summary = fleet.collect(wall)
+        once = exactly_once(out, agents)
+        central_rejected = (st.counters.get("rejected", 0) if st is not None else None)
+        print(f"soak: {a.minutes:g} min on {describe()}")
+        print(f"maze {a.maze.name}, {agents} agents, loss 0.3 (cooperation) and 0.3 (steps), "
+              f"flood of {sent[0]} hostile messages, {len(kills)} kill -9: "
+              f"{', '.join(f'{w} at {t} s' for t, w in kills)}")
+        print(f"stopped because: {fleet.failure}")
+        print("| agent | legs finished | steps journaled | agent's seq | exactly once | "
+              "rejected | resyncs |")
+        print("|---|---|---|---|---|---|---|")
+        for k, r in once["agents"].items():
+            print(f"| {k} | {r['legs']} | {r['journaled']} | {r['agent_seq']} | "
+                  f"{'yes' if r['once'] else 'NO'} | {r['rejected']} | {r['resyncs']} |")
+        print(f"restarts by the supervisor: {len(fleet.restarts)} "
+              f"({', '.join(r['process'] for r in fleet.restarts)})")
+        print(f"central rejected {central_rejected} messages; replayed "
+              f"{summary['central_counters'].get('replayed')} answers to retries")
+        print("| process | RSS at start (MiB) | RSS at end (MiB) |")
+        print("|---|---|---|")
+        for name in mem_start:
+            s0, s1 = mem_start.get(name), mem_end.get(name)
+            print(f"| {name} | {s0 and round(s0, 1)} | {s1 and round(s1, 1)} |")
+        return 0 if once["ok"] and fleet.failure is None else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -381,3 +381,57 @@ def test_forged_step_replies_on_an_open_router_do_not_stall_the_fleet(tmp_path: 
             assert st.agents[k]["executed"] == res["seq"] == st.agents[k]["last_seq"]
     finally:
         fleet.close()
+
+
+@pytest.mark.slow
+def test_damaged_journal_and_checkpoint_do_not_stop_the_fleet(tmp_path: Path) -> None:
+    """Issue 11, items 4-5 with real processes: the whole fleet is killed, central's journal gets
+    random bytes in the middle and a torn tail, agent 1's newest checkpoint is garbled. Central
+    starts anyway (a warning), agent 1 falls back to its previous checkpoint (a warning), both
+    agents finish, and the steps of the new lives are executed once."""
+    import signal
+
+    from fleet.wire.journal import read_journal
+
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=6, out=tmp_path / "out", seed=5,
+                           progress=False, checkpoint_every=10,
+                           fleet=f"h{uuid.uuid4().hex[:8]}")
+    fleet = runner.Fleet(cfg)
+    out = cfg.out
+    try:
+        fleet.start()
+        ckpt1 = fleet.checkpoint_path(1)
+        wait_until(lambda: ckpt1.with_name(ckpt1.name + ".prev").exists()
+                   and all(k in fleet.progress and fleet.progress[k].total_steps >= 40
+                           for k in (0, 1)), 60, "two checkpoint generations of agent 1")
+        for k in (0, 1):
+            fleet.signal_agent(k, signal.SIGKILL)
+        fleet.signal_central(signal.SIGKILL)
+        fleet.wait_agents(10)
+        assert fleet.central is not None
+        fleet.central.wait(10)
+        journal = out / "central.journal"
+        lines = journal.read_bytes().split(b"\n")
+        mid = len(lines) // 2
+        journal.write_bytes(b"\n".join(lines[:mid] + [bytes(range(200, 232))] + lines[mid:])
+                            + b'{"e":"step","a":0,"q')
+        raw = bytearray(ckpt1.read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        ckpt1.write_bytes(bytes(raw))
+        fleet.start_central()
+        for k in (0, 1):
+            fleet.start_agent(k, resume=True)
+        assert fleet.wait_agents(150) == {0: 0, 1: 0}
+        st = fleet.status()
+        assert st is not None
+        assert st.counters["journal_corrupt"] >= 1 and st.counters["journal_torn_bytes"] > 0
+        assert "warning: journal" in (out / "central.log").read_text()
+        assert "falling back to the previous generation" in (out / "agent_1.log").read_text()
+        for k in (0, 1):
+            seqs = [e["q"] for e in read_journal(journal) if e["e"] == "step" and e["a"] == k]
+            assert len(seqs) == len(set(seqs)), "a step executed twice"
+            res = fleet.read_result(k)
+            assert res is not None and res["finished"]
+            assert st.agents[k]["last_seq"] == res["seq"]
+    finally:
+        fleet.close()

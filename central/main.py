@@ -123,6 +123,20 @@ class _Physical:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def check_journal(path: Path) -> None:
+    """A journal central can use: a file (or none yet) it may read and append to; else
+    :class:`fleet.wire.journal.JournalError` (one line, exit 2), before any session."""
+    from fleet.wire.journal import JournalError
+
+    if path.exists() and not path.is_file():
+        raise JournalError(f"journal {path} is not a file")
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise JournalError(f"journal {path} cannot be written: {exc.strerror or exc}") from None
+
+
 def _grid_executor(config: CentralConfig) -> tuple[GridExecutor, int]:
     assert config.maze is not None
     maze = load_maze(config.maze)
@@ -166,6 +180,8 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
     grid: tuple[GridExecutor, int] | None = None
     if config.executor == "grid":
         grid = _grid_executor(config)  # a bad maze fails before anything is opened
+    if config.journal is not None:
+        check_journal(config.journal)  # so does a journal that cannot be used
     stop = stop_on_signals(stop, install_signals)
     conf = config.net.client()
     service: StepService | None = None

@@ -151,6 +151,7 @@ def test_roles_hold(secure_fleet: Fleet) -> None:
     fl = f.fleet
     a0, a1 = f.session("agent-0"), f.session("agent-1")
     monitor, world = f.session("monitor"), f.session("world")
+    central = f.session("central")
     # allowed: agent 0 says hello on its own key and central answers
     assign = wait_until(lambda: _ask(a0, m.key_hello(fl, 0), m.encode(m.Hello(0, 0))), 60,
                         "central to answer agent 0's hello")
@@ -178,6 +179,7 @@ def test_roles_hold(secure_fleet: Fleet) -> None:
         a0.put(m.key_value(fl, 1), b"forged")  # agent 0 publishing as agent 1: dropped
         monitor.put(m.key_value(fl, 0), b"monitor")  # the monitor publishing: dropped
         world.put(m.key_value(fl, 0), b"world")
+        central.put(m.key_value(fl, 0), b"central")  # central publishing as an agent
         a0.put(m.key_value(fl, 0), value)
         if ev.wait(0.05):
             ok = True
@@ -190,7 +192,6 @@ def test_roles_hold(secure_fleet: Fleet) -> None:
                                                                   q.drop()))
     aq = a0.declare_queryable(m.key_world_step(fl), lambda q: (q.reply(q.key_expr, b"a"),
                                                                q.drop()))
-    central = f.session("central")
     assert wait_until(lambda: _ask(central, m.key_world_info(fl), b"?"), 20) == [b"w"]
     assert _ask(central, m.key_world_step(fl), b"?") == []
     assert _ask(a0, m.key_world_info(fl), b"?") == []  # agents do not query the world

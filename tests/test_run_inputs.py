@@ -132,3 +132,16 @@ def test_router_on_a_busy_port(listening: int) -> None:
                        timeout=60, cwd=str(REPO))
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and "Address already in use" in err[0], err
+
+
+@pytest.mark.parametrize("where", ["directory", "no_such_dir"])
+def test_central_with_an_unusable_journal(tmp_path: Path, where: str) -> None:
+    import subprocess
+    import sys
+
+    journal = tmp_path if where == "directory" else tmp_path / "none" / "j"
+    r = subprocess.run([sys.executable, "-m", "fleet.cli", "central", "--maze", str(MAZE),
+                        "--journal", str(journal), "--router", "tcp/127.0.0.1:9"],
+                       capture_output=True, text=True, timeout=60, cwd=str(REPO))
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "journal" in err[0], r.stderr

@@ -223,6 +223,7 @@ class StepService:
         records = self._journal.replay()
         scan = self._journal.scan
         invalid = sum(not self._replay(e) for e in records)
+        scan.records = []  # replayed: a long journal's records must not stay in memory
         self.counters["journal_corrupt"] = scan.corrupt
         self.counters["journal_invalid"] = invalid
         self.counters["journal_torn_bytes"] = scan.torn_bytes

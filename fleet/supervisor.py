@@ -94,6 +94,7 @@ class Fleet:
         self._recent: dict[str, list[float]] = {}
         self._due: dict[str, float] = {}
         self._reported_slow = False
+        self._central_since = time.monotonic()
 
     # -- files ------------------------------------------------------------------------------
     def path(self, name: str) -> Path:
@@ -256,6 +257,8 @@ class Fleet:
 
     def start_central(self) -> None:
         self.central = self.spawn(self.central_args(), "central.log")
+        self._central_since = time.monotonic()
+        self._reported_slow = False
 
     def start_agent(self, k: int, resume: bool = False) -> None:
         self.agents[k] = self.spawn(self.agent_args(k, resume), f"agent_{k}.log")
@@ -392,10 +395,11 @@ class Fleet:
                 else:
                     self.start_central()
         if (not self._reported_slow and not self._central_alive.is_set()
-                and time.monotonic() - self._t0 > 60.0 and self.failure is None):
-            self._reported_slow = True
-            print("dynafleet run: central has not come up in 60 s (see central.log)",
-                  file=sys.stderr, flush=True)
+                and self.central is not None and self.central.poll() is None
+                and time.monotonic() - self._central_since > 60.0 and self.failure is None):
+            self._reported_slow = True  # once per start of central
+            print("dynafleet run: central has not come up in 60 s since it was started "
+                  "(see central.log)", file=sys.stderr, flush=True)
         return self.failure
 
     def progress_record(self) -> dict[str, Any]:

@@ -55,7 +55,12 @@ class CentralConfig:
     agents: int | None = None
     """Fleet size; default: the number of starts in the maze."""
     journal: Path | None = None
-    """Exactly-once journal; replayed at start when it exists."""
+    """Exactly-once journal; replayed at start when it exists (without one, a restarted
+    central knows no agent and believes their checked claims)."""
+    journal_sync: Literal["record", "group", "flush"] = "record"
+    """record: every journal record is fdatasync-ed before the answer leaves (survives a power
+    cut); group: fdatasync-ed together every 20 ms (a power cut loses at most that); flush:
+    handed to the operating system only (survives kill -9)."""
     grace_s: float = 1.0
     """A dead agent's cell is freed this long after its liveliness token went away."""
     executor: Executor = "grid"
@@ -89,6 +94,9 @@ class CentralConfig:
         if self.executor not in ("grid", "physical"):
             raise ValueError(f"central's executor {self.executor!r} is not available here; "
                              f"use one of grid, physical")
+        if self.journal_sync not in ("record", "group", "flush"):
+            raise ValueError(f"journal_sync must be record, group or flush, got "
+                             f"{self.journal_sync!r}")
         if self.executor == "grid" and self.maze is None:
             raise ValueError("the grid executor needs --maze FILE")
         if self.executor == "physical" and self.agents is None:
@@ -130,6 +138,20 @@ class _Physical:
     recorder: Any = None
     feed: Any = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def check_journal(path: Path) -> None:
+    """A journal central can use: a file (or none yet) it may read and append to; else
+    :class:`fleet.wire.journal.JournalError` (one line, exit 2), before any session."""
+    from fleet.wire.journal import JournalError
+
+    if path.exists() and not path.is_file():
+        raise JournalError(f"journal {path} is not a file")
+    try:
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise JournalError(f"journal {path} cannot be written: {exc.strerror or exc}") from None
 
 
 def _grid_executor(config: CentralConfig) -> tuple[GridExecutor, int]:
@@ -216,6 +238,8 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
         except SerialLineError as exc:
             print(f"central: error: {exc}", file=sys.stderr, flush=True)
             return 2
+    if config.journal is not None:
+        check_journal(config.journal)  # so does a journal that cannot be used
     stop = stop_on_signals(stop, install_signals)
     conf = config.net.client()
     service: StepService | None = None
@@ -236,7 +260,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
                     print(f"central: error: {exc}", file=sys.stderr, flush=True)
                     return 2
                 executor, agents = phys.executor, int(config.agents or 0)
-            service = StepService(executor, agents, config.journal)
+            service = StepService(executor, agents, config.journal, config.journal_sync)
             node = CentralNode(session, config.net.fleet, service, config.grace_s)
             ext = attach(session, service) if attach is not None else None
             if phys is None:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +34,9 @@ from fleet.core.grid_executor import GridExecutor
 from fleet.core.learner import PRESETS, BlockReason, Preset
 from fleet.core.maze import Maze
 from fleet.wire import messages as m
-from fleet.wire.journal import Journal
+from fleet.wire.journal import Journal, Sync
+
+_JOURNAL_KINDS = ("step", "join", "leave", "free")
 
 
 class CentralExecutor(StepExecutor, Protocol):
@@ -114,7 +117,7 @@ class StepService:
     MAX_HELD = 4
 
     def __init__(self, executor: CentralExecutor, agents: int,
-                 journal: Path | None = None) -> None:
+                 journal: Path | None = None, journal_sync: Sync = "record") -> None:
         if not 1 <= agents <= executor.n:
             raise ValueError(f"the world has {executor.n} robots, not {agents}")
         self.executor = executor
@@ -130,26 +133,37 @@ class StepService:
         self._held: dict[tuple[int, int], list[_HeldQuery]] = {}
         self._lift: list[int] = []
         self._estop: list[tuple[bool, str]] = []
+        self._said: dict[int, float] = {}
         if hasattr(executor, "estop"):
             self.counters["estop_requests"] = 0
-        self._journal = Journal(journal)
-        replayed = False
-        for e in self._journal.replay():
-            replayed = True
-            self._replay(e)
+        self._journal = Journal(journal, journal_sync)
+        replayed = self._replay_journal()
+        taken: dict[Cell, int] = {}
         for k, rec in self.records.items():
-            if rec.on_floor:
+            if not rec.on_floor:
+                continue
+            try:
+                if rec.cell in taken:
+                    raise ValueError(f"agent {taken[rec.cell]} is on record there too")
                 executor.place(k, rec.cell)
+                taken[rec.cell] = k
+            except ValueError as exc:  # a journal of another maze, or a damaged one
+                print(f"central: warning: journal puts agent {k} on {rec.cell}, which cannot "
+                      f"be ({exc}): its record is dropped, its next hello is checked",
+                      file=sys.stderr, flush=True)
+                rec.on_floor = rec.joined = False
+                rec.cell, rec.last_reply = rec.start, None
         if replayed:
             self._home_after_restart(executor.positions())
         self._journal.open()
 
     @classmethod
     def grid(cls, maze: Maze, agents: int, rank: Mapping[int, int] | None,
-             journal: Path | None = None) -> StepService:
+             journal: Path | None = None, journal_sync: Sync = "record") -> StepService:
         """The grid executor's service: steps answered from ``maze`` (robots count from the
         moment their agents join)."""
-        return cls(GridExecutor(maze, agents, rank, placed=False), agents, journal)
+        return cls(GridExecutor(maze, agents, rank, placed=False), agents, journal,
+                   journal_sync)
 
     # -- journal --------------------------------------------------------------------------------
     def _log(self, entry: dict[str, Any]) -> None:
@@ -159,31 +173,66 @@ class StepService:
         self._log({"e": "join", "a": k, "c": list(rec.cell), "q": rec.last_seq,
                    "s": list(rec.start)})
 
-    def _replay(self, e: Mapping[str, Any]) -> None:
-        try:
-            rec = self.records[int(e["a"])]
-        except (ValueError, KeyError, TypeError):
-            return
+    def _replay(self, e: Mapping[str, Any]) -> bool:
+        """Apply one journal record; False (nothing changed) when it does not make sense."""
+        k = e.get("a")
         kind = e.get("e")
+        if type(k) is not int or k not in self.records or kind not in _JOURNAL_KINDS:
+            return False
+        rec = self.records[k]
         if kind == "step":
-            reply = m.StepReply(m.CENTRAL_ID, int(e["q"]), int(e["a"]), int(e["o"]),
-                                (int(e["c"][0]), int(e["c"][1])), bool(e["g"]), int(e["r"]),
-                                bool(e["y"]))
+            cell = self._journal_cell(e.get("c"))
+            q, o, r = e.get("q"), e.get("o"), e.get("r")
+            g, y = e.get("g"), e.get("y")
+            if (cell is None or type(q) is not int or not rec.last_seq < q <= m.MAX_SEQ
+                    or type(o) is not int or not 0 <= o <= 2 or type(r) is not int
+                    or not 0 <= r <= 2 or type(g) is not bool or type(y) is not bool):
+                return False
+            reply = m.StepReply(m.CENTRAL_ID, q, k, o, cell, g, r, y)
             rec.cell, rec.last_seq, rec.last_reply = reply.cell, reply.seq, reply
             rec.executed += 1
             self.counters["executed"] += 1
             self.counters["journal_replayed"] += 1
         elif kind == "join":
-            rec.cell = (int(e["c"][0]), int(e["c"][1]))
-            if "s" in e:  # the start as central knew it when the agent first joined
-                rec.start = (int(e["s"][0]), int(e["s"][1]))
-            rec.last_seq = max(rec.last_seq, int(e.get("q", 0)))
+            cell = self._journal_cell(e.get("c"))
+            start = self._journal_cell(e["s"]) if "s" in e else rec.start
+            q = e.get("q", 0)
+            if cell is None or start is None or type(q) is not int or not 0 <= q <= m.MAX_SEQ:
+                return False
+            rec.cell, rec.start = cell, start
+            if q > rec.last_seq:
+                rec.last_seq, rec.last_reply = q, None
             rec.on_floor, rec.joined, rec.finished = True, True, False
         elif kind == "leave":
             rec.on_floor, rec.finished = False, True
         elif kind == "free":
             rec.on_floor = False
             rec.freed += 1
+        return True
+
+    def _journal_cell(self, v: Any) -> Cell | None:
+        rows, cols = self.grid_shape
+        if (not isinstance(v, list) or len(v) != 2 or any(type(x) is not int for x in v)
+                or not (0 <= v[0] < rows and 0 <= v[1] < cols)):
+            return None
+        return (v[0], v[1])
+
+    def _replay_journal(self) -> bool:
+        """Rebuild the records from the journal; whether it held any. Damaged and senseless
+        records are skipped, counted and reported in one line; central never fails on them."""
+        records = self._journal.replay()
+        scan = self._journal.scan
+        invalid = sum(not self._replay(e) for e in records)
+        scan.records = []  # replayed: a long journal's records must not stay in memory
+        self.counters["journal_corrupt"] = scan.corrupt
+        self.counters["journal_invalid"] = invalid
+        self.counters["journal_torn_bytes"] = scan.torn_bytes
+        if scan.corrupt or invalid or scan.torn_bytes:
+            print(f"central: warning: journal {self._journal.path}: {scan.corrupt} damaged "
+                  f"and {invalid} senseless records skipped, {scan.torn_bytes} bytes of a torn "
+                  f"last record cut; {len(records) - invalid} records replayed",
+                  file=sys.stderr, flush=True)
+        return bool(records)
 
     def _home_after_restart(self, seen: dict[int, Cell]) -> None:
         """A robot seen away from the cell of its last answered step was moving when the last
@@ -209,18 +258,71 @@ class StepService:
 
     # -- requests -------------------------------------------------------------------------------
     def hello(self, msg: m.Hello) -> m.Assign:
+        """Put agent ``msg.sender`` on the floor and tell it central's record of it.
+
+        Central's record is the truth when it has one (journaled, or seen since this central
+        started): a resuming agent whose checkpoint disagrees takes central's cell and seq. Only
+        when central has no record of the agent (it never joined this central: no journal, or a
+        journal that lost it) is the agent's claim believed, once checked (:meth:`claim_problem`);
+        a refused claim leaves the agent on central's record (its start).
+        """
         with self.lock:
             k = msg.sender
             rec = self.records[k]
-            if (msg.resume and msg.seq > rec.last_seq and msg.cell != (-1, -1)
-                    and self.executor.claim(k, msg.cell)):
-                # Central lost its record (no journal): take the agent's checkpoint as truth.
-                rec.cell, rec.last_seq, rec.last_reply = msg.cell, msg.seq, None
+            changed = False
+            if msg.resume and msg.cell != (-1, -1) and not rec.joined:
+                why = self.claim_problem(k, msg.cell, msg.seq)
+                if why is None:
+                    changed = True
+                    rec.cell, rec.last_seq, rec.last_reply = msg.cell, msg.seq, None
+                    self.counters["claims_accepted"] = self.counters.get("claims_accepted", 0) + 1
+                    self._say(k, f"central: agent {k} is not on record: its claim (seq "
+                                 f"{msg.seq}, cell {msg.cell}) is taken")
+                else:
+                    self.counters["claims_refused"] = self.counters.get("claims_refused", 0) + 1
+                    self._say(k, f"central: agent {k} claims seq {msg.seq} at {msg.cell}, "
+                                 f"refused: {why}; it starts from seq {rec.last_seq} at "
+                                 f"{rec.cell}")
+            elif msg.resume and rec.joined and (msg.seq, msg.cell) != (rec.last_seq, rec.cell):
+                self.counters["claims_overruled"] = self.counters.get("claims_overruled", 0) + 1
+                self._say(k, f"central: agent {k} says seq {msg.seq} at {msg.cell}; central's "
+                             f"record (seq {rec.last_seq} at {rec.cell}) stands")
+            before = (rec.on_floor, rec.joined, rec.finished)
             rec.on_floor, rec.joined, rec.finished = True, True, False
             self.executor.place(k, rec.cell)
-            self._log_join(k, rec)
+            if before != (True, True, False) or changed:  # a repeated hello journals nothing
+                self._log_join(k, rec)
             return m.Assign(m.CENTRAL_ID, msg.seq, k, self.grid_shape[0], self.grid_shape[1],
                             rec.start, rec.cell, rec.last_seq, self.n_agents)
+
+    def claim_problem(self, k: int, cell: Cell, seq: int) -> str | None:
+        """Why central cannot believe agent ``k`` standing on ``cell`` after step ``seq`` (lock
+        held), or None: the cell must be on the grid, reachable from central's record in that
+        many steps (a step moves one cell), not another robot's, and accepted by the executor
+        (the grid: not a black cell; a world that measures its robots never accepts)."""
+        rec = self.records[k]
+        rows, cols = self.grid_shape
+        if not (0 <= cell[0] < rows and 0 <= cell[1] < cols):
+            return f"{cell} is off the {rows}x{cols} grid"
+        if seq < rec.last_seq:
+            return f"seq {seq} is behind central's {rec.last_seq}"
+        dist = abs(cell[0] - rec.cell[0]) + abs(cell[1] - rec.cell[1])
+        if dist > seq - rec.last_seq:
+            return (f"{cell} is {dist} cells from {rec.cell}, more than {seq - rec.last_seq} "
+                    f"steps can go")
+        for j, other in self.records.items():
+            if j != k and other.on_floor and other.cell == cell:
+                return f"{cell} is agent {j}'s cell"
+        if not self.executor.claim(k, cell):
+            return f"the executor does not accept {cell}"
+        return None
+
+    def _say(self, k: int, text: str) -> None:
+        """A line in central's log, at most one a second per agent (hellos can be forged)."""
+        now = time.monotonic()
+        if now - self._said.get(k, -1e9) >= 1.0:
+            self._said[k] = now
+            print(text, flush=True)
 
     def _refuse(self, rec: AgentRecord, k: int, seq: int, status: str) -> m.StepReply:
         rec.refused += 1

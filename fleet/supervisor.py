@@ -62,9 +62,17 @@ class Fleet:
     """Supervisor of one fleet: router session, central and agent processes."""
 
     def __init__(self, config: RunConfig) -> None:
+        config = config.resolved()  # every path against the user's working directory
         self.config = config
+        #: The children run where the user ran ``dynafleet run`` (paths in a user's zenoh
+        #: config resolve as they would for the runner itself).
+        self.cwd = Path.cwd()
         self.endpoint = config.router or tcp_endpoint(free_port())
+        if config.secure and config.router is None:
+            self.endpoint = "tls/" + self.endpoint.partition("/")[2]
         config.out.mkdir(parents=True, exist_ok=True)
+        #: ``--secure``: this run's credentials and certificates (:mod:`fleet.secure`).
+        self.secure_files: Any = None
         self.session: Any = None
         self.central: subprocess.Popen[bytes] | None = None
         self.world: subprocess.Popen[bytes] | None = None
@@ -77,6 +85,17 @@ class Fleet:
         #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
         self.prefix: list[str] = []
         self._t0 = time.monotonic()
+        #: Restart children that die (``dynafleet run`` does; tests that kill and restart
+        #: processes themselves leave it off).
+        self.supervising = False
+        #: Every restart: process, time, how it ended, what was done.
+        self.restarts: list[dict[str, Any]] = []
+        #: Why the run was given up (a one-line reason), or None.
+        self.failure: str | None = None
+        self._recent: dict[str, list[float]] = {}
+        self._due: dict[str, float] = {}
+        self._reported_slow = False
+        self._central_since = time.monotonic()
 
     # -- files ------------------------------------------------------------------------------
     def path(self, name: str) -> Path:
@@ -94,11 +113,32 @@ class Fleet:
         return self.path(f"agent_{k}.ckpt")
 
     # -- zenoh ------------------------------------------------------------------------------
+    def secure(self) -> Any:
+        """``--secure``: one credential per process, access control per key and mutual TLS,
+        generated afresh into ``OUT/secure`` (:func:`fleet.secure.generate`)."""
+        if self.secure_files is None:
+            from fleet.secure import generate
+
+            c = self.config
+            self.secure_files = generate(self.path("secure"), c.agents, c.fleet, tls=True,
+                                         endpoint=self.endpoint)
+        return self.secure_files
+
+    def zenoh_config_of(self, role: str) -> Path | None:
+        """The zenoh file of process ``role`` (``router``, ``central``, ``world``, ``agent-K``,
+        ``monitor``): its own with ``--secure``, else the user's ``--zenoh-config``."""
+        if not self.config.secure:
+            return self.config.zenoh_config
+        files = self.secure()
+        return Path(files.router) if role == "router" else Path(files.client(role))
+
     def open(self) -> None:
         import zenoh
 
         c = self.config
-        if c.external_router:
+        if c.secure:
+            conf = router_config([self.endpoint], self.zenoh_config_of("router"), c.lease_ms)
+        elif c.external_router:
             conf = client_config([self.endpoint], c.zenoh_config, c.lease_ms)
         else:
             conf = router_config([self.endpoint], c.zenoh_config, c.lease_ms)
@@ -159,26 +199,28 @@ class Fleet:
         self._logs.append(log)
         return subprocess.Popen([*self.prefix, sys.executable, "-m", "fleet.cli", *args],
                                 stdout=log,
-                                stderr=subprocess.STDOUT, env=child_env(), cwd=str(REPO_ROOT),
+                                stderr=subprocess.STDOUT, env=child_env(), cwd=str(self.cwd),
                                 start_new_session=True)
 
-    def net(self) -> NetConfig:
-        """How every child reaches the fleet: the run's router and fleet name."""
+    def net(self, role: str = "monitor") -> NetConfig:
+        """How child ``role`` reaches the fleet: the run's router, fleet name and its zenoh
+        file (its own credential with ``--secure``)."""
         c = self.config
-        return NetConfig(c.fleet, (self.endpoint,), c.zenoh_config, c.lease_ms)
+        return NetConfig(c.fleet, (self.endpoint,), self.zenoh_config_of(role), c.lease_ms)
 
     def world_config(self) -> WorldConfig:
         """The world process of the physical executor (lock-step, robots on the maze starts)."""
         c = self.config
-        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net(), image=c.image,
+        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net("world"), image=c.image,
                            camera_hz=c.camera_hz, seed=c.seed, radio=c.world_radio)
 
     def central_config(self) -> CentralConfig:
         c = self.config
         physical = c.executor == "physical"
         return CentralConfig(
-            maze=None if physical else c.maze, net=self.net(), preset=c.preset,
+            maze=None if physical else c.maze, net=self.net("central"), preset=c.preset,
             agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
+            journal_sync=c.journal_sync,
             executor=c.executor, status_file=self.path("central.json"), link=c.link,
             camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
             record=self.path("camera") if physical else None,
@@ -189,7 +231,8 @@ class Fleet:
         timeout = c.step_timeout_s or (5.0 if c.executor == "physical"
                                        else AgentConfig.step_timeout_s)
         return AgentConfig(
-            agent_id=k, trials=c.trials, net=self.net(), learner=c.learner(), seed=c.seed,
+            agent_id=k, trials=c.trials, net=self.net(f"agent-{k}"), learner=c.learner(),
+            seed=c.seed,
             run=c.run, coop_loss=LossSpec(c.loss, c.delay_s, c.duplicate),
             step_loss=c.step_loss, checkpoint=self.checkpoint_path(k),
             checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
@@ -216,15 +259,18 @@ class Fleet:
 
     def start_central(self) -> None:
         self.central = self.spawn(self.central_args(), "central.log")
+        self._central_since = time.monotonic()
+        self._reported_slow = False
 
     def start_agent(self, k: int, resume: bool = False) -> None:
         self.agents[k] = self.spawn(self.agent_args(k, resume), f"agent_{k}.log")
 
     #: What a run leaves in OUT; a new run replaces them (never other files).
-    RUN_FILES = ("central.journal", "central.json", "central.log", "world.log", "legs.csv",
-                 "summary.json", "agent_*.ckpt", "agent_*.json", "agent_*.log", "tables/*.npz",
-                 "camera/*.png", "camera/*.gif", "camera/*.npz", "camera/*.mkv", "camera/*.csv",
-                 "camera/camera.json", "config/*.json")
+    RUN_FILES = ("secure/*.json5", "secure/credentials.txt", "secure/tls/*",
+                 "central.journal", "central.json", "central.log", "world.log", "legs.csv",
+                 "summary.json", "agent_*.ckpt", "agent_*.ckpt.prev", "agent_*.json",
+                 "agent_*.log", "tables/*.npz", "camera/*.png", "camera/*.gif", "camera/*.npz",
+                 "camera/*.mkv", "camera/*.csv", "camera/camera.json", "config/*.json")
 
     def clear_previous(self) -> int:
         """Remove a previous run's files from OUT (its journal would otherwise be replayed by
@@ -265,6 +311,8 @@ class Fleet:
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         last_print = -math.inf  # a first progress record at once, then one a second
         while True:
+            if self.supervising and self.supervise() is not None:
+                return {k: self.agents[k].poll() for k in ids}
             codes = {k: self.agents[k].poll() for k in ids}
             if all(c is not None for c in codes.values()):
                 if self.config.progress and self.config.json_progress:
@@ -279,6 +327,82 @@ class Fleet:
                 else:
                     print(self.progress_line(), flush=True)
             time.sleep(0.02)
+
+    # -- supervision (like systemd's Restart=on-failure with a start limit) -------------------
+    #: Exit codes of an agent that ended by itself: done, stopped, unfinished.
+    AGENT_ENDS = (0, 3, 4)
+    #: A child exiting with this code was given a configuration it cannot run: never restarted.
+    EXIT_USAGE = 2
+
+    def _last_line(self, log_name: str) -> str:
+        try:
+            lines = [x for x in self.path(log_name).read_text(errors="replace").splitlines()
+                     if x.strip()]
+        except OSError:
+            return ""
+        return lines[-1].strip()[:300] if lines else ""
+
+    def _restart_due(self, name: str, code: int, log_name: str) -> bool:
+        """Whether ``name`` may be restarted now (False: not yet, or given up: see failure)."""
+        now = time.monotonic()
+        if name in self._due:
+            return now >= self._due[name]
+        how = f"signal {-code}" if code < 0 else f"exit {code}"
+        last = self._last_line(log_name)
+        said = f"{name} ended ({how})" + (f": {last}" if last else "")
+        if code == self.EXIT_USAGE:
+            self.failure = f"{said} (a configuration it cannot run; not restarted)"
+            return False
+        window = self.config.restart_window_s
+        recent = [t for t in self._recent.get(name, []) if now - t < window]
+        if len(recent) >= self.config.max_restarts:
+            self.failure = (f"{said}; it was restarted {len(recent)} times in {window:g} s "
+                            f"(at most {self.config.max_restarts}): giving up")
+            return False
+        recent.append(now)
+        self._recent[name] = recent
+        delay = min(8.0, 0.25 * 2 ** (len(recent) - 1))  # 0.25 s, 0.5 s, 1 s, ... 8 s
+        self._due[name] = now + delay
+        self.restarts.append({"process": name, "at_s": round(now - self._t0, 3), "ended": how,
+                              "last_line": last, "restart": len(recent)})
+        print(f"dynafleet run: {said}; restarting it in {delay:g} s ({len(recent)} of at most "
+              f"{self.config.max_restarts} in {window:g} s)", file=sys.stderr, flush=True)
+        return now >= self._due[name]
+
+    def supervise(self) -> str | None:
+        """See to every child once: one that died is restarted (central from its journal, an
+        agent from its checkpoint, the world from its maze; central then homes the robots), a
+        bounded number of times. Returns the reason the run must stop, or None."""
+        if self.failure is not None:
+            return self.failure
+        running = [k for k, p in self.agents.items() if p.poll() is None]
+        for k, p in list(self.agents.items()):
+            code = p.poll()
+            if code is None or code in self.AGENT_ENDS:
+                continue
+            if self._restart_due(f"agent {k}", code, f"agent_{k}.log"):
+                del self._due[f"agent {k}"]
+                self.start_agent(k, resume=self.checkpoint_path(k).exists())
+        if not running and all(p.poll() in self.AGENT_ENDS for p in self.agents.values()):
+            return self.failure  # every agent ended by itself: central's end is no failure
+        for name, log in (("world", "world.log"), ("central", "central.log")):
+            proc = self.world if name == "world" else self.central
+            code = None if proc is None else proc.poll()
+            if code is None or self.failure is not None:
+                continue
+            if self._restart_due(name, code, log):
+                del self._due[name]
+                if name == "world":
+                    self.start_world()
+                else:
+                    self.start_central()
+        if (not self._reported_slow and not self._central_alive.is_set()
+                and self.central is not None and self.central.poll() is None
+                and time.monotonic() - self._central_since > 60.0 and self.failure is None):
+            self._reported_slow = True  # once per start of central
+            print("dynafleet run: central has not come up in 60 s since it was started "
+                  "(see central.log)", file=sys.stderr, flush=True)
+        return self.failure
 
     def progress_record(self) -> dict[str, Any]:
         """Per agent leg and steps, fleet totals, elapsed time and an estimate of what is left.
@@ -418,6 +542,7 @@ class Fleet:
             "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
             "real_steps_per_s": steps / wall_s if wall_s > 0 else None,
             "agent_counters": totals, "central_counters": central.get("counters", {}),
+            "restarts": self.restarts, "stopped_because": self.failure,
             "learner": lc.to_dict(),
         })
         results.write_summary(self.path("summary.json"), summary)

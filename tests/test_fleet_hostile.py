@@ -2,7 +2,8 @@
 
 Random bytes, truncated and oversized messages, wrong versions, out-of-grid cells, NaN/inf
 values and valid-looking messages with another agent's id: no process crashes, no table changes,
-rejection counters rise. A client without credentials is refused by deploy/'s secure router.
+rejection counters rise. A client without credentials is refused by a generated secure router
+(tests/test_fleet_secure.py holds the roles' tests).
 """
 
 from __future__ import annotations
@@ -295,17 +296,19 @@ def test_fleet_finishes_while_flooded(tmp_path: Path) -> None:
         fleet.close()
 
 
-def test_secure_router_refuses_a_client_without_credentials() -> None:
-    ep = tcp_endpoint(free_port())
-    conf = build_config({"listen/endpoints": [ep], "mode": "router"},
-                        REPO / "deploy" / "zenoh-router-secure.json5")
-    conf.insert_json5("transport/auth/usrpwd/dictionary_file",
-                      json.dumps(str(REPO / "deploy" / "credentials.txt")))
+def test_secure_router_refuses_a_client_without_credentials(tmp_path: Path) -> None:
+    """The generated secure configuration (dynafleet secure-config): no credentials or a wrong
+    password is refused; the monitor's puts are dropped, agent 0's reach central."""
+    from fleet.secure import generate
 
-    def client(file: str | None, user: str | None = None, password: str | None = None) -> Any:
+    ep = tcp_endpoint(free_port())
+    files = generate(tmp_path / "s", 2, "sec", endpoint=ep)
+    conf = build_config({"listen/endpoints": [ep], "mode": "router"}, files.router)
+
+    def client(role: str | None, user: str | None = None, password: str | None = None) -> Any:
         s = client_settings([ep])
         s["connect/timeout_ms"] = 1500
-        c = build_config(s, REPO / "deploy" / file if file else None)
+        c = build_config(s, files.client(role) if role else None)
         if user is not None:
             c.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
             c.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
@@ -315,24 +318,122 @@ def test_secure_router_refuses_a_client_without_credentials() -> None:
         with pytest.raises(zenoh.ZError):
             client(None)
         with pytest.raises(zenoh.ZError):
-            client(None, "agent", "wrong-password")
+            client(None, "agent-0", "wrong-password")
         got: list[str] = []
         done = threading.Event()
-        with client("zenoh-client-agent.json5") as agent, \
-                client("zenoh-client-central.json5") as central, \
-                client(None, "monitor", "change-me-monitor") as monitor:
+        with client("agent-0") as agent, client("central") as central, \
+                client("monitor") as monitor:
             def on(s: Any) -> None:
                 got.append(bytes(s.payload.to_bytes()).decode())
                 if "agent" in got:
                     done.set()
-            sub = central.declare_subscriber("dynafleet/sec/**", on)
+            sub = central.declare_subscriber("dynafleet/sec/progress/*", on)
             ok = False
             for _ in range(200):  # the subscription reaches the router: retry until it does
-                monitor.put("dynafleet/sec/m", b"monitor")  # access control drops it
-                agent.put("dynafleet/sec/a", b"agent")
+                monitor.put("dynafleet/sec/progress/0", b"monitor")  # access control drops it
+                agent.put("dynafleet/sec/progress/0", b"agent")
                 if done.wait(0.05):
                     ok = True
                     break
             assert ok
             sub.undeclare()
         assert "monitor" not in got
+
+
+@pytest.mark.slow
+def test_forged_step_replies_on_an_open_router_do_not_stall_the_fleet(tmp_path: Path) -> None:
+    """Issue 11, stall 1: for 3 s a client on the open router answers agent 0's step queries
+    first, refusing them with a huge seq. The agent never adopts a refusal on its own word: it
+    asks central again (hello), agrees with it and finishes; every step executed once."""
+    import time
+
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=2, out=tmp_path / "out", seed=9,
+                           progress=False, fleet=f"h{uuid.uuid4().hex[:8]}")
+    fleet = runner.Fleet(cfg)
+    try:
+        fleet.start()
+        wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 10, 60,
+                   "agent 0 to step")
+        with zenoh.open(client_config([fleet.endpoint])) as s_bad:
+            shape = load_maze(MAZE).shape
+            forged = [0]
+
+            def answer(q: Any) -> None:
+                try:
+                    req = m.decode(bytes(q.payload.to_bytes()), m.StepRequest, shape=shape)
+                    q.reply(q.key_expr, m.encode(m.StepReply(
+                        m.CENTRAL_ID, req.seq, 0, 2, (0, 0), False, 2, True, "stale", 10**12)))
+                    forged[0] += 1
+                except Exception:
+                    pass
+                finally:
+                    q.drop()
+
+            qa = s_bad.declare_queryable(m.key_step(cfg.fleet, 0), answer)
+            t_end = time.monotonic() + 3.0
+            wait_until(lambda: time.monotonic() > t_end, 10, "3 s of forgery")
+            qa.undeclare()
+        assert forged[0] > 0
+        assert fleet.wait_agents(150) == {0: 0, 1: 0}
+        st = fleet.status()
+        assert st is not None
+        for k in (0, 1):
+            res = fleet.read_result(k)
+            assert res is not None and res["finished"]
+            assert st.agents[k]["executed"] == res["seq"] == st.agents[k]["last_seq"]
+    finally:
+        fleet.close()
+
+
+@pytest.mark.slow
+def test_damaged_journal_and_checkpoint_do_not_stop_the_fleet(tmp_path: Path) -> None:
+    """Issue 11, items 4-5 with real processes: the whole fleet is killed, central's journal gets
+    random bytes in the middle and a torn tail, agent 1's newest checkpoint is garbled. Central
+    starts anyway (a warning), agent 1 falls back to its previous checkpoint (a warning), both
+    agents finish, and the steps of the new lives are executed once."""
+    import signal
+
+    from fleet.wire.journal import read_journal
+
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=6, out=tmp_path / "out", seed=5,
+                           progress=False, checkpoint_every=10,
+                           fleet=f"h{uuid.uuid4().hex[:8]}")
+    fleet = runner.Fleet(cfg)
+    out = cfg.out
+    try:
+        fleet.start()
+        ckpt1 = fleet.checkpoint_path(1)
+        wait_until(lambda: ckpt1.with_name(ckpt1.name + ".prev").exists()
+                   and all(k in fleet.progress and fleet.progress[k].total_steps >= 40
+                           for k in (0, 1)), 60, "two checkpoint generations of agent 1")
+        for k in (0, 1):
+            fleet.signal_agent(k, signal.SIGKILL)
+        fleet.signal_central(signal.SIGKILL)
+        fleet.wait_agents(10)
+        assert fleet.central is not None
+        fleet.central.wait(10)
+        journal = out / "central.journal"
+        lines = journal.read_bytes().split(b"\n")
+        mid = len(lines) // 2
+        journal.write_bytes(b"\n".join(lines[:mid] + [bytes(range(200, 232))] + lines[mid:])
+                            + b'{"e":"step","a":0,"q')
+        raw = bytearray(ckpt1.read_bytes())
+        raw[len(raw) // 2] ^= 0xFF
+        ckpt1.write_bytes(bytes(raw))
+        fleet.start_central()
+        for k in (0, 1):
+            fleet.start_agent(k, resume=True)
+        assert fleet.wait_agents(150) == {0: 0, 1: 0}
+        st = fleet.status()
+        assert st is not None
+        assert st.counters["journal_corrupt"] >= 1 and st.counters["journal_torn_bytes"] > 0
+        assert "warning: journal" in (out / "central.log").read_text()
+        assert "falling back to the previous generation" in (out / "agent_1.log").read_text()
+        for k in (0, 1):
+            seqs = [e["q"] for e in read_journal(journal) if e["e"] == "step" and e["a"] == k]
+            assert len(seqs) == len(set(seqs)), "a step executed twice"
+            res = fleet.read_result(k)
+            assert res is not None and res["finished"]
+            assert st.agents[k]["last_seq"] == res["seq"]
+    finally:
+        fleet.close()

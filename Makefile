@@ -4,7 +4,12 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: demo test test-fast lint bench system-deps clean
+# The compose demo's knobs: make compose-demo AGENTS=8 VIEW_PORT=8081 SITES=2
+AGENTS ?= 2
+VIEW_PORT ?= 8080
+SITES ?= 1
+
+.PHONY: demo test test-fast lint bench system-deps clean images compose-demo
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -13,13 +18,14 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # Debian packages some tests use: headless Chromium (the live view's browser test), iptables and
-# iproute2 (the network-namespace fault test). Installed when missing and possible (root + apt);
-# otherwise those tests skip and say why.
+# iproute2 (the network-namespace fault test), systemd's systemd-analyze (the units' test).
+# Installed when missing and possible (root + apt); otherwise those tests skip and say why.
 system-deps:
 	@missing=""; \
 	command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
 	command -v iptables >/dev/null 2>&1 || missing="$$missing iptables"; \
 	command -v ip >/dev/null 2>&1 || missing="$$missing iproute2"; \
+	command -v systemd-analyze >/dev/null 2>&1 || missing="$$missing systemd"; \
 	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 	    echo "installing:$$missing"; \
@@ -31,9 +37,21 @@ system-deps:
 demo: $(STAMP)
 	$(BIN)/dynafleet demo
 
+# The container images, built from nothing (no registry): a debootstrap base, the dependencies
+# from a wheelhouse made here, the project on top. Only what changed is rebuilt.
+images: $(STAMP)
+	$(BIN)/python -m fleet.containers.images
+
+# The physical fleet in containers; results in runs/compose-demo/.
+compose-demo: images
+	$(BIN)/dynafleet compose-demo --agents $(AGENTS) --view-port $(VIEW_PORT) --sites $(SITES)
+
+# The docker-marked tests need the images: built first where an engine answers (skipped, with
+# the reason, elsewhere; then those tests skip too).
 test: $(STAMP) system-deps
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/python -m fleet.containers.images --if-engine
 	$(BIN)/python -m pytest
 
 # The fast lane: pure and in-process tests, no processes, browser or network (under a minute).

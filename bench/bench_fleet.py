@@ -15,14 +15,11 @@ import time
 import uuid
 from pathlib import Path
 
-import numpy as np
-
 from bench.machine import describe
 from fleet import runner
 from fleet.core.learner import PRESETS
 from fleet.core.maze import parse_maze
 from fleet.core.sim import run_fleet
-from fleet.wire import messages as m
 from fleet.wire.session import client_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,50 +38,32 @@ SSSSSSSSSSSSSSSS
 """
 
 
-def step_round_trip(samples: int) -> dict[str, float]:
-    """Median and p99 of StepRequest -> StepReply through a router to a central process."""
+def step_round_trip(samples: int, router: str | None = None,
+                    zenoh_config: Path | None = None) -> dict[str, float]:
+    """Median and p99 of StepRequest -> StepReply through a router to a central process
+    (``router``: the embedded router's endpoint, e.g. ``tls/localhost:PORT`` with a
+    ``zenoh_config`` holding the certificates)."""
     import zenoh
+
+    from bench.step_rtt import measure, summary
 
     with tempfile.TemporaryDirectory() as tmp:
         maze_file = Path(tmp) / "bench.maze"
         maze_file.write_text(BENCH_MAZE)
         cfg = runner.RunConfig(maze=maze_file, agents=1, trials=1, out=Path(tmp) / "out",
-                               progress=False, fleet=f"b{uuid.uuid4().hex[:8]}")
+                               progress=False, fleet=f"b{uuid.uuid4().hex[:8]}", router=router,
+                               zenoh_config=zenoh_config)
         fleet = runner.Fleet(cfg)
         try:
             fleet.open()
             fleet.start_central()
             if not fleet.wait_central(30):
                 raise RuntimeError("central did not come up")
-            with zenoh.open(client_config([fleet.endpoint])) as client:
-                hello = m.encode(m.Hello(0, 0))
-                assign = None
-                while assign is None:
-                    for r in client.get(m.key_hello(cfg.fleet, 0), payload=hello, timeout=2.0):
-                        if r.ok is not None:
-                            assign = m.decode(bytes(r.ok.payload.to_bytes()), m.Assign)
-                assert isinstance(assign, m.Assign)
-                querier = client.declare_querier(m.key_step(cfg.fleet, 0), timeout=2.0)
-                times = []
-                for seq in range(1, samples + 1):
-                    # UP from the top row is off the grid: an obstacle, the agent stays put.
-                    req = m.encode(m.StepRequest(0, seq, assign.cell, 2))
-                    t0 = time.perf_counter()
-                    ok = False
-                    for r in querier.get(payload=req):
-                        if r.ok is not None:
-                            reply = m.decode(bytes(r.ok.payload.to_bytes()), m.StepReply,
-                                             shape=(assign.rows, assign.cols))
-                            ok = isinstance(reply, m.StepReply) and reply.status == "ok"
-                    times.append(time.perf_counter() - t0)
-                    if not ok:
-                        raise RuntimeError(f"step {seq} got no answer")
-                querier.undeclare()
+            with zenoh.open(client_config([fleet.endpoint], zenoh_config)) as client:
+                times = measure(client, cfg.fleet, samples)
         finally:
             fleet.close()
-    t = np.asarray(times[samples // 10:]) * 1e3  # drop the warm-up
-    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
-            "mean_ms": float(t.mean()), "n": int(t.size)}
+    return summary(times)
 
 
 def fleet_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
@@ -104,6 +83,7 @@ def fleet_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
                     raise RuntimeError("agents did not start")
                 time.sleep(0.005)
             t0 = time.monotonic()
+            before = sum(p.total_steps for p in list(fleet.progress.values()))
             codes = fleet.wait_agents(600)
             t1 = time.monotonic()
             st = fleet.status()
@@ -116,7 +96,8 @@ def fleet_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
         requests = sum(r["seq"] for r in results if r)
         executed = sum(int(a["executed"]) for a in st.agents.values()) if st else -1
     return {"steps": steps, "requests": requests, "executed": executed, "wall_s": t1 - t0,
-            "startup_s": t0 - t_launch, "steps_per_s": steps / (t1 - t0)}
+            "startup_s": t0 - t_launch, "steps_per_s": steps / (t1 - t0),
+            "steps_at_start": before}
 
 
 def sim_rate(agents: int, trials: int, seed: int) -> dict[str, float]:

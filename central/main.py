@@ -216,8 +216,24 @@ def _physical_executor(config: CentralConfig, session: Any, port: Any = None) ->
                           rank=rank_for(config.preset, src.n_robots), link=model,
                           camera_rate_hz=hz,
                           controller=drive_config(cruise, period, WHEEL_RADIUS_M),
-                          on_track=None if stream is None else stream.on_track)
+                          on_track=None if stream is None else stream.on_track,
+                          lifted=_left_the_floor(config.journal))
     return _Physical(ex, hz, stream=stream)
+
+
+def _left_the_floor(journal: Path | None) -> set[int]:
+    """Agents whose journal says they finished and left: their robots were lifted away, so a
+    restarted central does not look for them on the floor."""
+    from fleet.wire.journal import Journal
+
+    on_floor: dict[int, bool] = {}
+    for e in Journal(journal).replay():
+        try:
+            if e.get("e") in ("join", "leave"):
+                on_floor[int(e["a"])] = e["e"] == "join"
+        except (KeyError, TypeError, ValueError):
+            continue
+    return {k for k, on in on_floor.items() if not on}
 
 
 def main(config: CentralConfig, stop: threading.Event | None = None,
@@ -346,7 +362,11 @@ def _loop(stop: threading.Event, node: CentralNode, service: StepService,
             if busy:
                 phys.feed.maybe_publish(ex)
         except WorldUnavailable as exc:
-            print(f"central: {exc}; stopping", file=sys.stderr, flush=True)
+            # Without the world central can neither see nor command the robots (their
+            # watchdogs stop them): it stops with its journal on disk; restarted, it replays
+            # it, waits for the world and drives a robot caught between cells back first.
+            print(f"central: {exc}; the robots get no commands (their watchdogs stop them): "
+                  f"stopping (exit 1)", file=sys.stderr, flush=True)
             return 1
         except CameraEnded as exc:
             print(f"central: {exc}; stopping", flush=True)

@@ -32,6 +32,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "stop": ("fleet.commands:stop_cli", "raise or release the fleet's emergency stop"),
     "plot": ("fleet.plots:cli_main", "figures from recorded results"),
     "track": ("fleet.track:cli_main", "replay calibration and tracking on a recorded video"),
+    "collect": ("fleet.collect:cli_main", "legs.csv, summary.json and figures from a run's "
+                "files"),
+    "images": ("fleet.containers.images:cli_main", "build the container images (no "
+               "registry)"),
+    "compose-demo": ("fleet.containers.demo:cli_main", "the physical fleet in containers "
+                     "(Docker Compose)"),
 }
 
 

@@ -199,6 +199,8 @@ def router_cli(argv: list[str]) -> int:
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help="endpoint to listen on (repeatable; default: "
                         f"{','.join(NetConfig.connect)})")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                   help="another router to link to: the router of another site (repeatable)")
     p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="a zenoh JSON5 file (credentials, TLS, access control)")
     add_config_options(p, NetConfig, ["lease_ms"], prefix="net.")
@@ -208,7 +210,7 @@ def router_cli(argv: list[str]) -> int:
     import zenoh
 
     try:
-        return serve_router(list(listen), a.zenoh_config, net.lease_ms)
+        return serve_router(list(listen), a.zenoh_config, net.lease_ms, a.connect)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     except zenoh.ZError as exc:  # e.g. the port is taken, a certificate cannot be read

@@ -63,7 +63,7 @@ def trial_table(summary: dict[str, object]) -> str:
 
 
 def physical(c: DemoConfig) -> int:
-    from fleet import plots, runner
+    from fleet import runner
 
     out = c.out
     args = ["--maze", str(c.maze), "--agents", "2", "--trials", str(c.trials), "--executor",
@@ -75,25 +75,32 @@ def physical(c: DemoConfig) -> int:
     if c.view is not None:
         args += ["--view", c.view]
     rc = runner.cli_main(args)
-    summary_path = out / "summary.json"
-    if not summary_path.exists():
-        return rc
-    summary = json.loads(summary_path.read_text(encoding="utf-8"))
+    if (out / "summary.json").exists():
+        report(out, c.json)
+    return rc
+
+
+def report(out: Path, json_lines: bool = False) -> list[Path]:
+    """After a run into ``out``: the figures, and the steps per trial and where everything is
+    on the terminal (one JSON line with ``json_lines``); the figures written."""
+    from fleet import plots
+
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
     written = plots.make_figures(out, out / "figures")
     camera = out / "camera"
     results = [str(out / n) for n in ("legs.csv", "summary.json")]
     figures = [str(p) for p in written]
-    if c.json:  # machine-readable to the end
+    if json_lines:  # machine-readable to the end
         print(json.dumps({"event": "results", "trials": summary.get("trials"),
                           "results": results, "figures": figures,
                           "camera": str(camera) if camera.exists() else None}), flush=True)
-        return rc
+        return written
     print(trial_table(summary))
     print("results: " + ", ".join(results))
     print("figures: " + ", ".join(figures))
     if camera.exists():
         print(f"camera frames and animation: {camera} (camera_overlay.png, frame_*.png, run.gif)")
-    return rc
+    return written
 
 
 def cli_main(argv: list[str]) -> int:

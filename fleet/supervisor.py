@@ -1,12 +1,14 @@
 """The supervisor of one fleet on this machine: the router session and every child process.
 
-:class:`Fleet` embeds the zenoh router (a Python session in router mode on
-``tcp/127.0.0.1:PORT``) or connects to an external one, writes each child's whole configuration
-(``OUT/config/*.json``) and starts the world (physical executor), central and the agents as
-fresh interpreters (never forked after a session exists), follows their progress and central's
-liveliness, stops them (SIGTERM, then the threads' stacks into their logs and SIGKILL), and
-collects ``legs.csv`` and ``summary.json`` from the agents' result files. The multi-process
-tests and the benchmarks use it to kill, restart and query single processes.
+:class:`FleetPlan` is what a run is made of (each child's whole configuration, the run's files,
+the collection of its results) without starting anything. :class:`Fleet` runs it: it embeds
+the zenoh router (a Python session in router mode on ``tcp/127.0.0.1:PORT``) or connects to an
+external one, writes each child's whole configuration (``OUT/config/*.json``) and starts the
+world (physical executor), central and the agents as fresh interpreters (never forked after a
+session exists), follows their progress and central's liveliness, stops them (SIGTERM, then the
+threads' stacks into their logs and SIGKILL), and collects ``legs.csv`` and ``summary.json``
+from the agents' result files. The multi-process tests and the benchmarks use it to kill,
+restart and query single processes.
 """
 
 from __future__ import annotations
@@ -58,46 +60,25 @@ def child_env() -> dict[str, str]:
     return env
 
 
-class Fleet:
-    """Supervisor of one fleet: router session, central and agent processes."""
+class FleetPlan:
+    """What one run is made of, without starting anything: every child's whole configuration
+    (reaching the router at ``endpoint``), where the run's files are, and the collection of
+    ``legs.csv`` and ``summary.json`` from them. :class:`Fleet` runs a plan on this machine;
+    the compose bundle (:mod:`fleet.containers.bundle`) writes one for containers, with the
+    containers' paths, and collects it on the host afterwards."""
 
-    def __init__(self, config: RunConfig) -> None:
-        config = config.resolved()  # every path against the user's working directory
+    def __init__(self, config: RunConfig, endpoint: str) -> None:
         self.config = config
-        #: The children run where the user ran ``dynafleet run`` (paths in a user's zenoh
-        #: config resolve as they would for the runner itself).
-        self.cwd = Path.cwd()
-        self.endpoint = config.router or tcp_endpoint(free_port())
-        if config.secure and config.router is None:
-            self.endpoint = "tls/" + self.endpoint.partition("/")[2]
-        config.out.mkdir(parents=True, exist_ok=True)
+        self.endpoint = endpoint
         #: ``--secure``: this run's credentials and certificates (:mod:`fleet.secure`).
         self.secure_files: Any = None
-        self.session: Any = None
-        self.central: subprocess.Popen[bytes] | None = None
-        self.world: subprocess.Popen[bytes] | None = None
-        self.agents: dict[int, subprocess.Popen[bytes]] = {}
-        self._logs: list[IO[bytes]] = []
-        self.progress: dict[int, m.Progress] = {}
-        self.rejections = m.Rejections()
-        self._central_alive = threading.Event()
-        self._decls: list[Any] = []
-        #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
-        self.prefix: list[str] = []
-        self._t0 = time.monotonic()
-        #: Restart children that die (``dynafleet run`` does; tests that kill and restart
-        #: processes themselves leave it off).
-        self.supervising = False
-        #: Every restart: process, time, how it ended, what was done.
+        #: Every restart of a child: process, time, how it ended, what was done (the supervisor
+        #: fills it; summary.json reports it).
         self.restarts: list[dict[str, Any]] = []
         #: Why the run was given up (a one-line reason), or None.
         self.failure: str | None = None
-        self._recent: dict[str, list[float]] = {}
-        self._due: dict[str, float] = {}
-        self._reported_slow = False
-        self._central_since = time.monotonic()
 
-    # -- files ------------------------------------------------------------------------------
+    # -- files and the children's configurations -------------------------------------------
     def path(self, name: str) -> Path:
         return self.config.out / name
 
@@ -112,7 +93,6 @@ class Fleet:
     def checkpoint_path(self, k: int) -> Path:
         return self.path(f"agent_{k}.ckpt")
 
-    # -- zenoh ------------------------------------------------------------------------------
     def secure(self) -> Any:
         """``--secure``: one credential per process, access control per key and mutual TLS,
         generated afresh into ``OUT/secure`` (:func:`fleet.secure.generate`)."""
@@ -132,7 +112,180 @@ class Fleet:
         files = self.secure()
         return Path(files.router) if role == "router" else Path(files.client(role))
 
-    def open(self) -> None:
+    def net(self, role: str = "monitor") -> NetConfig:
+        """How child ``role`` reaches the fleet: the run's router, fleet name and its zenoh
+        file (its own credential with ``--secure``)."""
+        c = self.config
+        return NetConfig(c.fleet, (self.endpoint,), self.zenoh_config_of(role), c.lease_ms)
+
+    def world_config(self) -> WorldConfig:
+        """The world process of the physical executor (lock-step, robots on the maze starts;
+        its floor kept in OUT/floor.json, so a restarted world finds the robots where they
+        stood)."""
+        c = self.config
+        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net("world"), image=c.image,
+                           camera_hz=c.camera_hz, seed=c.seed, radio=c.world_radio,
+                           state=self.path("floor.json"))
+
+    def central_config(self) -> CentralConfig:
+        c = self.config
+        physical = c.executor == "physical"
+        return CentralConfig(
+            maze=None if physical else c.maze, net=self.net("central"), preset=c.preset,
+            agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
+            journal_sync=c.journal_sync,
+            executor=c.executor, status_file=self.path("central.json"), link=c.link,
+            camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
+            record=self.path("camera") if physical else None,
+            record_stream=physical and c.record)
+
+    def agent_config(self, k: int, resume: bool = False) -> AgentConfig:
+        c = self.config
+        timeout = c.step_timeout_s or (5.0 if c.executor == "physical"
+                                       else AgentConfig.step_timeout_s)
+        return AgentConfig(
+            agent_id=k, trials=c.trials, net=self.net(f"agent-{k}"), learner=c.learner(),
+            seed=c.seed,
+            run=c.run, coop_loss=LossSpec(c.loss, c.delay_s, c.duplicate),
+            step_loss=c.step_loss, checkpoint=self.checkpoint_path(k),
+            checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
+            tables=self.path("tables") / f"{slug(self.label)}_agent{k}.npz",
+            limits=DriveLimits(max_decisions_per_leg=c.max_decisions_per_leg),
+            step_timeout_s=timeout)
+
+    def _args(self, command: str, config: Any, name: str) -> list[str]:
+        """``COMMAND --config OUT/config/NAME.json``: the child gets its configuration whole."""
+        return [command, "--config", str(write_config(config, self.path("config") /
+                                                       f"{name}.json"))]
+
+    def world_args(self) -> list[str]:
+        return self._args("world", self.world_config(), "world")
+
+    def central_args(self) -> list[str]:
+        return self._args("central", self.central_config(), "central")
+
+    def agent_args(self, k: int, resume: bool = False) -> list[str]:
+        return self._args("agent", self.agent_config(k, resume), f"agent_{k}")
+
+    #: What a run leaves in OUT; a new run replaces them (never other files).
+    RUN_FILES = ("secure/*.json5", "secure/credentials.txt", "secure/tls/*",
+                 "central.journal", "central.json", "central.log", "world.log", "legs.csv",
+                 "summary.json", "agent_*.ckpt", "agent_*.ckpt.prev", "agent_*.json",
+                 "agent_*.log", "tables/*.npz", "camera/*.png", "camera/*.gif", "camera/*.npz",
+                 "camera/*.mkv", "camera/*.csv", "camera/camera.json", "config/*.json",
+                 "floor.json")
+
+    def clear_previous(self) -> int:
+        """Remove a previous run's files from OUT (its journal would otherwise be replayed by
+        the new central, and its logs appended to); how many were removed."""
+        n = 0
+        for pattern in self.RUN_FILES:
+            for p in self.config.out.glob(pattern):
+                if p.is_file():
+                    p.unlink()
+                    n += 1
+        return n
+
+    def write_run_config(self) -> Path:
+        """OUT/config/run.json: the run's own configuration (``dynafleet collect OUT`` reads
+        it to rebuild legs.csv and summary.json from the files of the run)."""
+        return write_config(self.config, self.path("config") / "run.json")
+
+    # -- results ----------------------------------------------------------------------------
+    def read_result(self, k: int) -> dict[str, Any] | None:
+        try:
+            return dict(json.loads(self.result_path(k).read_text(encoding="utf-8")))
+        except (FileNotFoundError, ValueError):
+            return None
+
+    def collect(self, wall_s: float) -> dict[str, Any]:
+        """Write legs.csv and summary.json from the agents' result files; the summary."""
+        from fleet import results
+
+        c = self.config
+        maze = load_maze(c.maze)
+        rows: list[dict[str, Any]] = []
+        label = self.label
+        totals: dict[str, int] = {}
+        finished = 0
+        for k in range(c.agents):
+            res = self.read_result(k)
+            if res is None:
+                continue
+            finished += int(bool(res["finished"]))
+            legs = [LegStats.from_counts(d) for d in res["legs"]]
+            d = shortest_path_length(maze, maze.starts[k])
+            rows += results.leg_rows(label, c.agents, c.run, k, legs, d, d)
+            for name, v in res["counters"].items():
+                totals[name] = totals.get(name, 0) + int(v)
+        results.write_legs_csv(self.path("legs.csv"), rows)
+        lc = c.learner()
+        summary = results.run_summary(rows, c.trials, lc, c.agents, label, {"loss": c.loss})
+        steps = sum(int(r["steps"]) for r in rows)
+        central: dict[str, Any] = {}
+        try:
+            central = json.loads(self.path("central.json").read_text(encoding="utf-8"))
+        except (FileNotFoundError, ValueError):
+            pass
+        summary.update({
+            "format": 1, "config": label, "maze": str(c.maze), "executor": c.executor,
+            "seed": c.seed, "runs": 1, "max_decisions_per_leg": c.max_decisions_per_leg,
+            "loss": c.loss, "step_loss": c.step_loss, "preset": c.preset,
+            "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
+            "real_steps_per_s": steps / wall_s if wall_s > 0 else None,
+            "agent_counters": totals, "central_counters": central.get("counters", {}),
+            "restarts": self.restarts, "stopped_because": self.failure,
+            "learner": lc.to_dict(),
+        })
+        results.write_summary(self.path("summary.json"), summary)
+        if c.executor == "physical":  # seed1 Figure 3 from central's last recorded picture
+            from fleet import plots
+
+            try:
+                plots.camera_overlay_from_record(self.path("camera"))
+            except (OSError, ValueError) as exc:  # a figure is never worth the results
+                print(f"dynafleet run: could not draw the camera overlay: {exc}",
+                      file=sys.stderr, flush=True)
+        return summary
+
+
+class Fleet(FleetPlan):
+    """Supervisor of one fleet: router session, central and agent processes."""
+
+    def __init__(self, config: RunConfig) -> None:
+        config = config.resolved()  # every path against the user's working directory
+        endpoint = config.router or tcp_endpoint(free_port())
+        if config.secure and config.router is None:
+            endpoint = "tls/" + endpoint.partition("/")[2]
+        super().__init__(config, endpoint)
+        #: The children run where the user ran ``dynafleet run`` (paths in a user's zenoh
+        #: config resolve as they would for the runner itself).
+        self.cwd = Path.cwd()
+        config.out.mkdir(parents=True, exist_ok=True)
+        self.session: Any = None
+        self.central: subprocess.Popen[bytes] | None = None
+        self.world: subprocess.Popen[bytes] | None = None
+        self.agents: dict[int, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self.progress: dict[int, m.Progress] = {}
+        self.rejections = m.Rejections()
+        self._central_alive = threading.Event()
+        self._decls: list[Any] = []
+        #: Prepended to every child's command line (e.g. ``ip netns exec NS`` in fault tests).
+        self.prefix: list[str] = []
+        self._t0 = time.monotonic()
+        #: Restart children that die (``dynafleet run`` does; tests that kill and restart
+        #: processes themselves leave it off).
+        self.supervising = False
+        self._recent: dict[str, list[float]] = {}
+        self._due: dict[str, float] = {}
+        self._reported_slow = False
+        self._central_since = time.monotonic()
+
+    # -- zenoh ------------------------------------------------------------------------------
+    def open(self, connect_timeout_ms: int | None = None) -> None:
+        """The runner's session; ``connect_timeout_ms``: give up on an external router that
+        does not answer (zenoh.ZError) instead of waiting for it."""
         import zenoh
 
         c = self.config
@@ -140,6 +293,8 @@ class Fleet:
             conf = router_config([self.endpoint], self.zenoh_config_of("router"), c.lease_ms)
         elif c.external_router:
             conf = client_config([self.endpoint], c.zenoh_config, c.lease_ms)
+            if connect_timeout_ms is not None:
+                conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_ms)))
         else:
             conf = router_config([self.endpoint], c.zenoh_config, c.lease_ms)
         self.session = zenoh.open(conf)
@@ -202,58 +357,6 @@ class Fleet:
                                 stderr=subprocess.STDOUT, env=child_env(), cwd=str(self.cwd),
                                 start_new_session=True)
 
-    def net(self, role: str = "monitor") -> NetConfig:
-        """How child ``role`` reaches the fleet: the run's router, fleet name and its zenoh
-        file (its own credential with ``--secure``)."""
-        c = self.config
-        return NetConfig(c.fleet, (self.endpoint,), self.zenoh_config_of(role), c.lease_ms)
-
-    def world_config(self) -> WorldConfig:
-        """The world process of the physical executor (lock-step, robots on the maze starts)."""
-        c = self.config
-        return WorldConfig(maze=c.maze, agents=c.agents, net=self.net("world"), image=c.image,
-                           camera_hz=c.camera_hz, seed=c.seed, radio=c.world_radio)
-
-    def central_config(self) -> CentralConfig:
-        c = self.config
-        physical = c.executor == "physical"
-        return CentralConfig(
-            maze=None if physical else c.maze, net=self.net("central"), preset=c.preset,
-            agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
-            journal_sync=c.journal_sync,
-            executor=c.executor, status_file=self.path("central.json"), link=c.link,
-            camera_hz=c.camera_hz if physical else None, cruise_wheel_rad_s=c.cruise,
-            record=self.path("camera") if physical else None,
-            record_stream=physical and c.record)
-
-    def agent_config(self, k: int, resume: bool = False) -> AgentConfig:
-        c = self.config
-        timeout = c.step_timeout_s or (5.0 if c.executor == "physical"
-                                       else AgentConfig.step_timeout_s)
-        return AgentConfig(
-            agent_id=k, trials=c.trials, net=self.net(f"agent-{k}"), learner=c.learner(),
-            seed=c.seed,
-            run=c.run, coop_loss=LossSpec(c.loss, c.delay_s, c.duplicate),
-            step_loss=c.step_loss, checkpoint=self.checkpoint_path(k),
-            checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
-            tables=self.path("tables") / f"{slug(self.label)}_agent{k}.npz",
-            limits=DriveLimits(max_decisions_per_leg=c.max_decisions_per_leg),
-            step_timeout_s=timeout)
-
-    def _args(self, command: str, config: Any, name: str) -> list[str]:
-        """``COMMAND --config OUT/config/NAME.json``: the child gets its configuration whole."""
-        return [command, "--config", str(write_config(config, self.path("config") /
-                                                       f"{name}.json"))]
-
-    def world_args(self) -> list[str]:
-        return self._args("world", self.world_config(), "world")
-
-    def central_args(self) -> list[str]:
-        return self._args("central", self.central_config(), "central")
-
-    def agent_args(self, k: int, resume: bool = False) -> list[str]:
-        return self._args("agent", self.agent_config(k, resume), f"agent_{k}")
-
     def start_world(self) -> None:
         self.world = self.spawn(self.world_args(), "world.log")
 
@@ -265,29 +368,12 @@ class Fleet:
     def start_agent(self, k: int, resume: bool = False) -> None:
         self.agents[k] = self.spawn(self.agent_args(k, resume), f"agent_{k}.log")
 
-    #: What a run leaves in OUT; a new run replaces them (never other files).
-    RUN_FILES = ("secure/*.json5", "secure/credentials.txt", "secure/tls/*",
-                 "central.journal", "central.json", "central.log", "world.log", "legs.csv",
-                 "summary.json", "agent_*.ckpt", "agent_*.ckpt.prev", "agent_*.json",
-                 "agent_*.log", "tables/*.npz", "camera/*.png", "camera/*.gif", "camera/*.npz",
-                 "camera/*.mkv", "camera/*.csv", "camera/camera.json", "config/*.json")
-
-    def clear_previous(self) -> int:
-        """Remove a previous run's files from OUT (its journal would otherwise be replayed by
-        the new central, and its logs appended to); how many were removed."""
-        n = 0
-        for pattern in self.RUN_FILES:
-            for p in self.config.out.glob(pattern):
-                if p.is_file():
-                    p.unlink()
-                    n += 1
-        return n
-
     def start(self) -> None:
         removed = self.clear_previous()
         if removed and self.config.progress:
             print(f"dynafleet run: {self.config.out} held a previous run: its {removed} files "
                   f"are replaced", flush=True)
+        self.write_run_config()
         self.open()
         if self.config.executor == "physical":
             self.start_world()
@@ -328,7 +414,6 @@ class Fleet:
                     print(self.progress_line(), flush=True)
             time.sleep(0.02)
 
-    # -- supervision (like systemd's Restart=on-failure with a start limit) -------------------
     #: Exit codes of an agent that ended by itself: done, stopped, unfinished.
     AGENT_ENDS = (0, 3, 4)
     #: A child exiting with this code was given a configuration it cannot run: never restarted.
@@ -498,60 +583,3 @@ class Fleet:
             for log in self._logs:
                 log.close()
             self._logs.clear()
-
-    # -- results ----------------------------------------------------------------------------
-    def read_result(self, k: int) -> dict[str, Any] | None:
-        try:
-            return dict(json.loads(self.result_path(k).read_text(encoding="utf-8")))
-        except (FileNotFoundError, ValueError):
-            return None
-
-    def collect(self, wall_s: float) -> dict[str, Any]:
-        """Write legs.csv and summary.json from the agents' result files; the summary."""
-        from fleet import results
-
-        c = self.config
-        maze = load_maze(c.maze)
-        rows: list[dict[str, Any]] = []
-        label = self.label
-        totals: dict[str, int] = {}
-        finished = 0
-        for k in range(c.agents):
-            res = self.read_result(k)
-            if res is None:
-                continue
-            finished += int(bool(res["finished"]))
-            legs = [LegStats.from_counts(d) for d in res["legs"]]
-            d = shortest_path_length(maze, maze.starts[k])
-            rows += results.leg_rows(label, c.agents, c.run, k, legs, d, d)
-            for name, v in res["counters"].items():
-                totals[name] = totals.get(name, 0) + int(v)
-        results.write_legs_csv(self.path("legs.csv"), rows)
-        lc = c.learner()
-        summary = results.run_summary(rows, c.trials, lc, c.agents, label, {"loss": c.loss})
-        steps = sum(int(r["steps"]) for r in rows)
-        central: dict[str, Any] = {}
-        try:
-            central = json.loads(self.path("central.json").read_text(encoding="utf-8"))
-        except (FileNotFoundError, ValueError):
-            pass
-        summary.update({
-            "format": 1, "config": label, "maze": str(c.maze), "executor": c.executor,
-            "seed": c.seed, "runs": 1, "max_decisions_per_leg": c.max_decisions_per_leg,
-            "loss": c.loss, "step_loss": c.step_loss, "preset": c.preset,
-            "agents_finished": finished, "wall_s": wall_s, "real_steps": steps,
-            "real_steps_per_s": steps / wall_s if wall_s > 0 else None,
-            "agent_counters": totals, "central_counters": central.get("counters", {}),
-            "restarts": self.restarts, "stopped_because": self.failure,
-            "learner": lc.to_dict(),
-        })
-        results.write_summary(self.path("summary.json"), summary)
-        if c.executor == "physical":  # seed1 Figure 3 from central's last recorded picture
-            from fleet import plots
-
-            try:
-                plots.camera_overlay_from_record(self.path("camera"))
-            except (OSError, ValueError) as exc:  # a figure is never worth the results
-                print(f"dynafleet run: could not draw the camera overlay: {exc}",
-                      file=sys.stderr, flush=True)
-        return summary

@@ -63,6 +63,9 @@ class WorldConfig:
     radio: str | None = None
     """serial:DEVICE[,baud]: be the robots' radio receivers on this serial line (wheel commands
     come as frames there, not in the step queries; docs/ROBOT_PROTOCOL.md)."""
+    state: Path | None = None
+    """Keep the floor (robot poses, robots lifted away, simulated time) in this file, and find
+    it there after a restart: the robots stand where they stood, as on a real floor."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= MAX_ROBOTS:
@@ -125,6 +128,7 @@ class WorldNode:
         ]
         self._token = session.liveliness().declare_token(m.key_alive_world(f))
         self.info = self._make_info()
+        self._saved_at = -math.inf
 
     def _make_info(self) -> bytes:
         w = self.world
@@ -175,6 +179,7 @@ class WorldNode:
             with self.lock:
                 for k in req.lift:
                     self.world.lift(k)
+                    self._saved_at = -math.inf  # a lift is saved at once
                 self._apply(req.wheels)
                 self._receive()
                 if req.op == "step" or req.dt_s > 0.0:  # a render may carry steps first
@@ -188,6 +193,7 @@ class WorldNode:
                 seq = self._seq
             out = m.encode(wm.WorldState(req.seq, t, poses.tolist(), frame or b""))
             self._last = (req.seq, out)
+            self.save_floor()
             query.reply(query.key_expr, out)
             self._poses_pub.put(m.encode(wm.Poses(seq, t, poses.tolist())))
             if frame is not None:
@@ -224,6 +230,17 @@ class WorldNode:
             self.rejections.count(exc.reason)
         except Exception:
             self.rejections.count("internal")
+
+    def save_floor(self, period_s: float = 0.1, force: bool = False) -> None:
+        """Write the floor's state (``WorldConfig.state``) atomically, at most every
+        ``period_s`` seconds of wall time (after a lift at once)."""
+        path = self.config.state
+        if path is None or (not force and time.monotonic() - self._saved_at < period_s):
+            return
+        with self.lock:
+            state = self.world.floor_state()
+        write_floor(path, state)
+        self._saved_at = time.monotonic()
 
     # -- free run -------------------------------------------------------------------------------
     def free_run_frame(self) -> None:
@@ -277,6 +294,14 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
     world = World(maze, config.agents, cell_size_m=config.cell_size_m, image_size=config.image_size,
                   seed=config.seed, start_cells=list(maze.starts[:config.agents]),
                   watchdog_s=watchdog_s)
+    if config.state is not None and config.state.exists():
+        try:
+            world.restore_floor(read_floor(config.state))
+        except ValueError as exc:
+            world.close()
+            raise MazeError(f"{config.state}: cannot restore the floor: {exc}") from None
+        print(f"world: the floor as it was (t {world.sim_time_s:.1f} s, robots lifted "
+              f"{sorted(world.lifted)}) from {config.state}", flush=True)
     receiver = None
     if port is not None:
         from simworld.serial_radio import SerialReceiver
@@ -303,12 +328,38 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
                   f"{node.rejections.snapshot()}", flush=True)
             if receiver is not None:
                 print(f"world: serial radio {receiver.counters()}", flush=True)
+            node.save_floor(force=True)
             node.close()
             if install_signals:
                 exit_watchdog(0, CLOSE_TIMEOUT_S)
     finally:
         world.close()
     return 0
+
+
+def write_floor(path: Path, state: dict[str, Any]) -> None:
+    """The floor's state as JSON, atomically (beside, flushed, renamed over)."""
+    import json
+    import os
+
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump(state, f)
+        f.flush()
+        os.fsync(f.fileno())
+    tmp.replace(path)
+
+
+def read_floor(path: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"not a floor state: {exc}") from None
+    if not isinstance(data, dict) or not {"robots", "sim_steps", "poses"} <= set(data):
+        raise ValueError("not a floor state (robots, sim_steps, poses)")
+    return data
 
 
 def parse_image(text: str) -> tuple[int, int]:

@@ -25,6 +25,7 @@ import colorsys
 import math
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -409,6 +410,33 @@ class World:
                                           p.getQuaternionFromEuler([0, 0, yaw_rad]),
                                           physicsClientId=self._client)
         p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self._client)
+
+    def floor_state(self) -> dict[str, Any]:
+        """What a restarted world process needs to find the floor as it was (a real floor does
+        not reset when the program simulating it stops): every robot's pose, the robots
+        lifted away, and the simulated time."""
+        return {"robots": self.n_robots, "sim_steps": int(self._sim_steps),
+                "poses": self.ground_truth().tolist(), "lifted": sorted(self._lifted)}
+
+    def restore_floor(self, state: dict[str, Any]) -> None:
+        """Put the robots where :meth:`floor_state` found them, at rest (their watchdogs
+        stopped them when the commands stopped coming); ValueError when it is another floor's."""
+        if int(state.get("robots", -1)) != self.n_robots:
+            raise ValueError(f"the saved floor has {state.get('robots')} robots, not "
+                             f"{self.n_robots}")
+        poses = np.asarray(state["poses"], dtype=float)
+        if poses.shape != (self.n_robots, 3) or not np.isfinite(poses).all():
+            raise ValueError(f"the saved poses are not {self.n_robots} finite (x, y, yaw)")
+        lifted = {int(k) for k in state.get("lifted", [])}
+        for k in range(self.n_robots):
+            if k in lifted:
+                self.lift(k)
+            else:
+                self.set_pose(k, float(poses[k, 0]), float(poses[k, 1]), float(poses[k, 2]))
+        self._sim_steps = max(0, int(state["sim_steps"]))
+        self._wheel_cmd[:] = 0.0
+        self._apply_wheels()
+        self._last_cmd_s[:] = self.sim_time_s
 
     def fiducials_ground(self) -> np.ndarray:
         """Surveyed fiducial centers ``(K, 2) [x_m, y_m]`` on the floor (z = 0)."""

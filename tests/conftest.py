@@ -26,6 +26,46 @@ import pytest
 
 TIMEOUT_S = 30.0
 
+#: Why the ``docker`` tests cannot run here ("skip") or must fail ("fail"), found once.
+DOCKER: dict[str, str] = {}
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Before any ``docker`` test: is there an engine, and are the images current? Build them
+    if not (``make test`` has built them already; outside any test's timeout)."""
+    if not any(item.get_closest_marker("docker") for item in session.items):
+        return
+    from fleet.containers import images
+    from fleet.containers.engine import EngineError, engine_problem
+
+    problem = engine_problem()
+    if problem is not None:
+        DOCKER["skip"] = f"no Docker engine with the Compose tool here: {problem}"
+        return
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    try:
+        stale = images.up_to_date()
+        if stale is not None:
+            if reporter is not None:
+                reporter.write_line(f"docker tests: {stale}: building the images ...")
+            rep = images.ensure()
+            if reporter is not None:
+                reporter.write_line(f"docker tests: images built: {rep.to_dict()}")
+    except EngineError as exc:
+        key = "skip" if "needs root" in str(exc) else "fail"
+        DOCKER[key] = f"the images cannot be built: {exc}"
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if item.get_closest_marker("docker") is None:
+        return
+    if "fail" in DOCKER:
+        pytest.fail(DOCKER["fail"])
+    if "skip" in DOCKER:
+        if os.environ.get("DYNAFLEET_REQUIRE_DOCKER") == "1":
+            pytest.fail(f"{DOCKER['skip']} (DYNAFLEET_REQUIRE_DOCKER=1)")
+        pytest.skip(DOCKER["skip"])
+
 
 def wait_until(pred: Callable[[], Any], timeout_s: float = TIMEOUT_S, what: str = "") -> Any:
     """Poll ``pred`` until it returns something true (returned), or fail after ``timeout_s``."""

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -123,8 +123,8 @@ class PhysicalExecutor:
                  controller: ControllerConfig | None = None,
                  guard_margin_m: float | None = 0.04, lost_limit_frames: int = 5,
                  move_timeout_s: float = 30.0, vision: CellVisionConfig | None = None,
-                 seed: int = 0, on_track: Callable[[float, TrackResult], None] | None = None
-                 ) -> None:
+                 seed: int = 0, on_track: Callable[[float, TrackResult], None] | None = None,
+                 lifted: Collection[int] = ()) -> None:
         if link not in LINKS:
             raise ValueError(f"link must be one of {LINKS}, got {link!r}")
         if n_robots != source.n_robots:
@@ -172,14 +172,18 @@ class PhysicalExecutor:
         if on_track is not None:  # the stream recorder: from this first tracked frame on
             self.loop.on_track = on_track
             on_track(source.sim_time_s, first)
-        if first.lost.any():
-            raise RuntimeError(f"robots {np.flatnonzero(first.lost).tolist()} not found in the "
-                               f"first camera frame")
+        # Robots whose agents had finished before a restart are off the floor, out of view.
+        gone = {int(k) for k in lifted}
+        missing = [k for k in np.flatnonzero(first.lost).tolist() if k not in gone]
+        if missing:
+            raise RuntimeError(f"robots {missing} not found in the first camera frame")
         self.vision: CellVisionResult = classify_cells(image, self.loop.calibration, self.frame,
                                                        vision)
         self._cell: list[Cell] = [self._measured_cell(k) for k in range(self.n)]
         self._starts = dict(enumerate(self._cell))
         for k, c in enumerate(self._cell):
+            if k in gone:
+                continue
             if not self.frame.contains(c) or self.vision.classes[c] == CellClass.OBSTACLE:
                 raise RuntimeError(f"robot {k} stands on {c}, which is not a free cell")
         self.estop_latch = EStopLatch()
@@ -191,6 +195,8 @@ class PhysicalExecutor:
         self._lost_reported = np.zeros(self.n, dtype=bool)
         self._due_s = source.sim_time_s
         self._stats = ExecutorStats()
+        for k in sorted(gone):
+            self.lift(k)
 
     # ---------------------------------------------------------------- what central sees
 

@@ -162,6 +162,9 @@ class ZenohWorld:
                 except m.Rejected as exc:
                     self.rejections.count(exc.reason)
                     continue
+                if state.t_s < self._t - 1e-9:  # a new world process answers
+                    raise WorldUnavailable(f"the world restarted (its clock went back from "
+                                           f"{self._t:.2f} s to {state.t_s:.2f} s)")
                 self._pending.clear()
                 self._lift.clear()  # done: the world has parked them
                 self._steps = 0

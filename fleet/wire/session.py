@@ -90,10 +90,12 @@ def _base(lease_ms: int | None) -> dict[str, Any]:
     }
 
 
-def router_settings(listen: list[str], lease_ms: int | None = None) -> dict[str, Any]:
-    """Flat ``path -> value`` settings of an embedded router (lease: :class:`NetConfig`'s)."""
+def router_settings(listen: list[str], lease_ms: int | None = None,
+                    connect: list[str] | None = None) -> dict[str, Any]:
+    """Flat ``path -> value`` settings of an embedded router (lease: :class:`NetConfig`'s);
+    ``connect``: other routers to link to (one per site, DESIGN §15)."""
     s = {"mode": "router", "listen/endpoints": [check_endpoint(e) for e in listen],
-         "connect/endpoints": []}
+         "connect/endpoints": [check_endpoint(e) for e in connect or []]}
     s.update(_base(lease_ms))
     return s
 
@@ -155,8 +157,8 @@ def _one_line(exc: Exception) -> str:
 
 
 def router_config(listen: list[str], config_file: str | Path | None = None,
-                  lease_ms: int | None = None) -> Any:
-    return build_config(router_settings(listen, lease_ms), config_file)
+                  lease_ms: int | None = None, connect: list[str] | None = None) -> Any:
+    return build_config(router_settings(listen, lease_ms, connect), config_file)
 
 
 def client_config(connect: list[str], config_file: str | Path | None = None,
@@ -304,15 +306,17 @@ def exit_watchdog(code: int, timeout_s: float = CLOSE_TIMEOUT_S) -> threading.Ti
 
 
 def serve_router(listen: list[str], config_file: str | Path | None = None,
-                 lease_ms: int | None = None) -> int:
+                 lease_ms: int | None = None, connect: list[str] | None = None) -> int:
     """A bare router (zenoh's own, from eclipse-zenoh) until SIGTERM/SIGINT: for fleets across
-    machines, one per site, and for network-fault setups."""
+    machines, one per site (``connect``: the other sites' routers), and for network-fault
+    setups."""
     import zenoh
 
     stop = stop_on_signals()
-    conf = router_config([check_endpoint(e) for e in listen], config_file, lease_ms)
+    conf = router_config([check_endpoint(e) for e in listen], config_file, lease_ms, connect)
     with zenoh.open(conf):
-        print(f"router listening on {', '.join(listen)}", flush=True)
+        linked = f"; linked to {', '.join(connect)}" if connect else ""
+        print(f"router listening on {', '.join(listen)}{linked}", flush=True)
         stop.wait()
     return 0
 

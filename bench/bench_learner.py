@@ -1,4 +1,5 @@
-"""Learner speed: hypothetical updates per second, compiled vs plain Python, and the wall time
+"""Learner speed: hypothetical updates per second, compiled vs plain Python (uniform planning
+and prioritized sweeping, issue 10's target: still >= 2,000,000 backups/s), and the wall time
 of ``dynafleet experiment`` (issue 2's targets: >= 2,000,000 updates/s on one core; 100 runs of
 1 and 2 agents, 10 trials, planning 100 on the two-robot maze in under 30 s on 2 cores).
 
@@ -25,10 +26,10 @@ from fleet.core.maze import load_maze
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def converged_agent(maze_file: str) -> DynaAgent:
+def converged_agent(maze_file: str, preset: str = "v1") -> DynaAgent:
     """An agent whose world model knows the maze, after a short warm-up of learning."""
     maze = load_maze(ROOT / maze_file)
-    agent = DynaAgent(0, maze.shape, maze.starts[0], PRESETS["default"], agent_rng(0, 0, 0))
+    agent = DynaAgent(0, maze.shape, maze.starts[0], PRESETS[preset], agent_rng(0, 0, 0))
     for r in range(maze.rows):
         for c in range(maze.cols):
             flat = r * maze.cols + c
@@ -54,6 +55,23 @@ def rate(fn, agent: DynaAgent, n: int) -> float:
         dt = time.perf_counter() - t0
         best = max(best, applied / dt)
     return best
+
+
+def sweep_rate(fn, agent: DynaAgent, repeats: int) -> tuple[float, int]:
+    """Backups/s of prioritized sweeping from scratch (E = 0, every known cell queued) until the
+    queue is empty, heap building included; and the backups one such sweep takes."""
+    c = agent.config
+    free = agent.free_cells[:agent.n_free]
+    best, per = 0.0, 0
+    for _ in range(repeats):
+        agent.E[0][:] = 0.0
+        agent.prio[free] = 1.0
+        t0 = time.perf_counter()
+        n = fn(agent.E[0], agent.w, agent.model, agent.nbr, agent.unknown, agent.target,
+               agent.prio, c.alpha, c.gamma, kernels.ACTOR_BOUNDED, c.w_max, 10_000_000, c.theta)
+        dt = time.perf_counter() - t0
+        best, per = max(best, n / dt), n
+    return best, per
 
 
 def plan_rate(agent: DynaAgent, real_steps: int) -> float:
@@ -94,8 +112,15 @@ def main() -> None:
         fast = rate(kernels.hypothetical_steps, agent, 2_000_000)
         plan = plan_rate(agent, 20_000)
         slow = rate(kernels.hypothetical_steps.py_func, agent, 50_000)
-        lines.append(f"| {Path(maze_file).stem} | {fast:,.0f} | {plan:,.0f} | {slow:,.0f} | "
-                     f"{fast / slow:.0f}x |")
+        lines.append(f"| {Path(maze_file).stem}, uniform | {fast:,.0f} | {plan:,.0f} | "
+                     f"{slow:,.0f} | {fast / slow:.0f}x |")
+    for maze_file in ("mazes/random10x10.maze", "mazes/random40x40.maze"):
+        agent = converged_agent(maze_file, "default")
+        sweep_rate(kernels.sweep_ac, agent, 1)  # compile
+        fast, per = sweep_rate(kernels.sweep_ac, agent, 20)
+        slow, _ = sweep_rate(kernels.sweep_ac.py_func, agent, 2)
+        lines.append(f"| {Path(maze_file).stem}, prioritized ({per:,} backups to converge "
+                     f"from zero) | {fast:,.0f} | - | {slow:,.0f} | {fast / slow:.0f}x |")
     import os
 
     load_before = os.getloadavg()[0]

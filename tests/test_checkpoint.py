@@ -75,9 +75,9 @@ def _corrupt(raw: bytes, how: str) -> bytes:
 
 
 BAD_STATES = {
-    "nan_w": lambda: state(w=np.full((20, 4), np.nan)),
+    "nan_w": lambda: state(W=np.full((2, 20, 4), np.nan)),
     "inf_E": lambda: state(E=np.full((2, 20), np.inf)),
-    "huge_but_wrong_shape": lambda: state(w=np.float64(7.8e284)),
+    "huge_but_wrong_shape": lambda: state(W=np.float64(7.8e284)),
     "garbled_key": lambda: {**state(), "learner": {("poz" if k == "pos" else k): v
                                                    for k, v in state()["learner"].items()}},
     "off_grid_pos": lambda: state(pos=20),

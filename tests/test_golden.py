@@ -17,15 +17,23 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 GOLDEN = REPO / "tests" / "golden"
 
+_DEFAULT = ["--maze", "mazes/two_robot.maze", "--agents", "1,2,4", "--loss", "0,0.3",
+            "--trials", "6", "--runs", "2", "--seed", "5"]
+_DYNAQ = ["--maze", "mazes/random10x10.maze", "--agents", "1", "--learner", "dyna-q",
+          "--no-symmetric", "--trials", "4", "--runs", "2", "--seed", "5"]
+
+#: ``*_v1.csv`` were recorded with the default before issue 10 (now ``--preset v1``, the same
+#: bytes); the others with today's default.
 EXPERIMENTS = {
-    "experiment_default.csv": ["--maze", "mazes/two_robot.maze", "--agents", "1,2,4",
-                               "--loss", "0,0.3", "--trials", "6", "--runs", "2", "--seed", "5"],
+    "experiment_default.csv": _DEFAULT,
+    "experiment_v1.csv": [*_DEFAULT, "--preset", "v1"],
+    "experiment_corridors.csv": ["--maze", "mazes/corridors.maze", "--agents", "4",
+                                 "--trials", "6", "--runs", "2", "--seed", "5"],
     "experiment_paper.csv": ["--maze", "mazes/two_robot.maze", "--agents", "1,2,4",
                              "--trials", "4", "--runs", "2", "--seed", "5", "--preset", "paper",
                              "--max-decisions", "3000"],
-    "experiment_dynaq.csv": ["--maze", "mazes/random10x10.maze", "--agents", "1",
-                             "--learner", "dyna-q", "--no-symmetric", "--trials", "4",
-                             "--runs", "2", "--seed", "5"],
+    "experiment_dynaq.csv": _DYNAQ,
+    "experiment_dynaq_v1.csv": [*_DYNAQ, "--preset", "v1"],
 }
 
 
@@ -41,12 +49,18 @@ def test_experiment_legs_are_the_recorded_ones(tmp_path: Path, name: str) -> Non
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(120)
-def test_one_agent_run_legs_are_the_recorded_ones(tmp_path: Path) -> None:
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("name,extra", [("run_one_agent.csv", []),
+                                        ("run_one_agent_v1.csv", ["--preset", "v1"])])
+def test_one_agent_run_legs_are_the_recorded_ones(tmp_path: Path, name: str,
+                                                  extra: list[str]) -> None:
     out = tmp_path / "out"
     rc = subprocess.run([sys.executable, "-m", "fleet.cli", "run", "--maze",
                          str(REPO / "mazes" / "two_robot.maze"), "--agents", "1", "--trials", "4",
-                         "--seed", "2", "--quiet", "--out", str(out)], cwd=tmp_path,
-                        timeout=110).returncode
+                         "--seed", "2", "--quiet", *extra, "--out", str(out)], cwd=tmp_path,
+                        timeout=220).returncode
     assert rc == 0
-    assert (out / "legs.csv").read_bytes() == (GOLDEN / "run_one_agent.csv").read_bytes()
+    got = (out / "legs.csv").read_bytes()
+    if extra:  # recorded when v1 was the default: only the configuration's label differs
+        got = got.replace(b"\nfleet-v1-", b"\nfleet-default-")
+    assert got == (GOLDEN / name).read_bytes()

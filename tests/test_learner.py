@@ -24,7 +24,9 @@ from fleet.core.learner import (
 
 
 def make(shape=(3, 3), start=(0, 0), **cfg) -> DynaAgent:
-    config = LearnerConfig(**{"planning": 0, **cfg})
+    # The papers' mechanics under test here: the v1 preset's uniform planning, one transformed
+    # policy, Boltzmann choice (the newer options have tests/test_planning.py).
+    config = LearnerConfig(**{**PRESETS["v1"].to_dict(), "planning": 0, **cfg})
     return DynaAgent(0, shape, start, config, np.random.default_rng(0))
 
 

@@ -36,7 +36,28 @@ def greedy_path(w: np.ndarray, model: np.ndarray, goal: tuple[int, int],
     return None
 
 
-@pytest.mark.parametrize("preset", ["paper", "default"])
+def value_path(E: np.ndarray, model: np.ndarray, goal: tuple[int, int],
+               start: tuple[int, int], gamma: float) -> list[tuple[int, int]] | None:
+    """The cells visited stepping to the known neighbour of highest value (the goal: 1, a free
+    cell y: gamma * E[y]) from ``start``: the default's greedy execution once the way is known;
+    None if it never reaches the goal."""
+    rows, cols = model.shape
+    cell = start
+    path = [cell]
+    for _ in range(rows * cols):
+        if cell == goal:
+            return path
+        options = []
+        for dr, dc in ((0, -1), (0, 1), (-1, 0), (1, 0)):
+            r, c = cell[0] + dr, cell[1] + dc
+            if 0 <= r < rows and 0 <= c < cols and model[r, c] == CellState.FREE:
+                options.append((1.0 if (r, c) == goal else gamma * E[r, c], (r, c)))
+        cell = max(options)[1]
+        path.append(cell)
+    return None
+
+
+@pytest.mark.parametrize("preset", ["paper", "v1", "default"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_seed2_figure2_converged_evaluation_and_greedy_policy(preset, seed):
     maze = load_maze(ROOT / "mazes/seed2_fig2.maze")
@@ -47,8 +68,14 @@ def test_seed2_figure2_converged_evaluation_and_greedy_policy(preset, seed):
     gamma = cfg.gamma
     model = agent.world_model()
     w = agent.policy()
+
+    def greedy(start):
+        if cfg.execution == "greedy":
+            return value_path(E, model, maze.goal, start, gamma)
+        return greedy_path(w, model, maze.goal, start)
+
     # The greedy path from the start is a shortest one, and E along it is gamma^(d-1).
-    path = greedy_path(w, model, maze.goal, maze.starts[0])
+    path = greedy(maze.starts[0])
     assert path is not None and len(path) == len(shortest_path(maze, maze.starts[0]))
     for i, cell in enumerate(path[:-1]):
         d = len(path) - 1 - i  # steps to the goal
@@ -58,7 +85,7 @@ def test_seed2_figure2_converged_evaluation_and_greedy_policy(preset, seed):
                if model[r, c] == CellState.FREE and (r, c) != maze.goal]
     assert len(visited) >= len(path) - 1
     for cell in visited:
-        assert greedy_path(w, model, maze.goal, cell) is not None, cell
+        assert greedy(cell) is not None, cell
     # and the last legs take the shortest path
     assert run.legs[0][-1].steps == len(path) - 1
 

@@ -15,11 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from fleet.core.agents import Agent, make_agent
+from fleet.core.agents import Agent, make_agent, upgrade_state
 from fleet.core.learner import LearnerConfig, agent_rng
 from fleet.wire import messages as m
 
-_FLOAT_TABLES = ("E", "w", "Q")
+_FLOAT_TABLES = ("E", "W", "w", "Q", "prio")
 
 
 def _int(v: Any, what: str, low: int, high: int) -> int:
@@ -49,6 +49,7 @@ def checked_learner(state: Mapping[str, Any], agent_id: int, config: LearnerConf
         raise ValueError(f"learner.shape must be [rows, cols] within 1..{m.MAX_SIDE}")
     rows, cols = shape
     n = rows * cols
+    ls = upgrade_state(ls)
     start = _int(ls.get("start"), "learner.start", 0, n - 1)
     learner = make_agent(agent_id, (rows, cols), (start // cols, start % cols), config,
                          agent_rng(0, 0, agent_id))

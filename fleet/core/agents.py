@@ -44,6 +44,12 @@ from fleet.core.symmetric import transform_policy
 _UNKNOWN, _FREE, _OCCUPIED = int(CellState.UNKNOWN), int(CellState.FREE), int(CellState.OCCUPIED)
 _MOVED, _OBSTACLE, _BLOCKED = int(Outcome.MOVED), int(Outcome.OBSTACLE), int(Outcome.BLOCKED)
 _OPP = tuple(int(v) for v in OPPOSITE)
+_OPP_ARR = np.asarray(OPPOSITE, dtype=np.int64)
+#: Spreading over the frontier (DESIGN §5): how many teammate sightings are remembered, and how
+#: much an unknown cell next to one loses (``exp(-distance / radius)`` of it).
+SPREAD_MEMORY = 6
+SPREAD_PENALTY = 0.5
+SPREAD_RADIUS = 4.0
 
 
 class AgentBase:
@@ -115,12 +121,14 @@ class AgentBase:
         self.slot[flat] = self.n_free
         self.free_cells[self.n_free] = flat
         self.n_free += 1
+        self._model_changed(flat)
         return True
 
     def _mark_occupied(self, flat: int) -> bool:
         if self.model[flat] != _UNKNOWN:
             return False
         self.model[flat] = _OCCUPIED
+        self._model_changed(flat)
         return True
 
     def _set_goal(self, flat: int) -> bool:
@@ -130,7 +138,15 @@ class AgentBase:
             return False
         self.goal = flat
         self._mark_free(flat)
+        if self.direction == OUTWARD:
+            self._target_changed()
         return True
+
+    def _model_changed(self, flat: int) -> None:
+        """A cell became known: the planner's hook (prioritized sweeping queues its neighbours)."""
+
+    def _target_changed(self) -> None:
+        """The rewarded cell of this leg changed (the goal found, or the robot turned around)."""
 
     def know_free(self, cell: Cell) -> bool:
         """Record ``cell`` as FREE in the world model (a known obstacle stays); True if news."""
@@ -178,6 +194,10 @@ class AgentBase:
         return cand[int(self.rng.random() * len(cand)) % len(cand)]
 
     def _on_blocked(self, action: int, reason: BlockReason, must_yield: bool) -> None:
+        if reason == BlockReason.RESERVED:
+            # Traffic ahead (DESIGN §6): wait at the corridor's entrance, no conflict, no escape.
+            self.leg.robot_blocks += 1
+            return
         if reason in (BlockReason.SAME_TARGET, BlockReason.SWAP):
             self.leg.deadlocks += 1
         else:
@@ -299,6 +319,7 @@ class AgentBase:
         else:
             self.pos = self.start  # put back on the start by hand, as seed2 did
         self.leg = self._new_leg()
+        self._target_changed()
 
     def _turn_around(self) -> None:
         pass
@@ -336,6 +357,7 @@ class AgentBase:
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        state = upgrade_state(state)
         if list(state["shape"]) != [self.rows, self.cols]:
             raise ValueError(f"checkpoint is for a {state['shape']} grid, not "
                              f"{self.rows}x{self.cols}")
@@ -356,22 +378,116 @@ class DynaAgent(AgentBase):
 
     def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
                  config: LearnerConfig, rng: np.random.Generator) -> None:
-        super().__init__(agent_id, shape, start, config, rng)
-        self.E = np.zeros((2, self.n_cells))
-        self.w = np.zeros((self.n_cells, N_ACTIONS))
+        n_cells = shape[0] * shape[1]
+        self.E = np.zeros((2, n_cells))
+        #: The policies ``W[direction, cell, action]``; with ``directions='transform'`` only
+        #: ``W[0]`` is used (one policy, transformed at each end).
+        self.W = np.zeros((2, n_cells, N_ACTIONS))
+        #: Prioritized sweeping's queue: a cell's priority (0: not queued); kept between steps.
+        self.prio = np.zeros(n_cells)
+        #: Per direction, whether its evaluation was started for its known target (optimism).
+        self.started = np.zeros(2, dtype=np.int64)
+        self.return_ready = 0
+        #: What stepping into each unknown cell is worth now (NaN: nothing is assumed).
+        self.unknown = np.full(n_cells, np.nan)
+        #: Where teammates were seen last (their messages' cells), while the goal is unknown.
+        self.mates = np.full(SPREAD_MEMORY, -1, dtype=np.int64)
+        self._near_cache: dict[int, np.ndarray] = {}
         self._actor = kernels.ACTOR_PAPER if config.actor == "paper" else kernels.ACTOR_BOUNDED
+        self._separate = config.symmetric and config.directions == "separate"
+        self._sweep = config.planner == "prioritized"
+        self._optimistic = config.exploration == "optimistic"
+        self._greedy = config.execution == "greedy"
+        super().__init__(agent_id, shape, start, config, rng)
+        self.unknown = self.unknown_values()
 
-    _STATE_ARRAYS = AgentBase._STATE_ARRAYS + ("E", "w")
+    _STATE_ARRAYS = AgentBase._STATE_ARRAYS + ("E", "W", "prio", "started", "mates")
+    _STATE_SCALARS = AgentBase._STATE_SCALARS + ("return_ready",)
+
+    @property
+    def optimistic(self) -> bool:
+        """Whether unknown cells are valued optimistically now: on the outward legs among the
+        first ``optimistic_legs`` (the first crossing, then a few tries of unknown shortcuts);
+        a return, and every later leg, counts ``unknown_cost`` extra steps for them."""
+        return (self._optimistic and self.direction == OUTWARD
+                and self.legs_done < self.config.optimistic_legs)
+
+    @property
+    def w(self) -> np.ndarray:
+        """The policy of this leg ``[cell, action]`` (a view)."""
+        return self.W[self.direction if self._separate else 0]
+
+    def _model_changed(self, flat: int) -> None:
+        if not self._sweep:
+            return
+        prio = self.prio
+        prio[flat] = 1.0
+        for a in range(N_ACTIONS):
+            n = int(self.nbr[flat, a])
+            if n >= 0:
+                prio[n] = 1.0
+
+    def _target_changed(self) -> None:
+        self.unknown = self.unknown_values()
+        target = self.target
+        if target < 0:
+            return
+        d = self.direction
+        if self._optimistic and not self.started[d]:
+            # Start from the freespace bound gamma**(manhattan - 1): every sweep only lowers it
+            # where walls are known, so the greedy robot follows the shortest optimistic path.
+            free = self.free_cells[:self.n_free]
+            tr, tc = divmod(target, self.cols)
+            dist = np.abs(free // self.cols - tr) + np.abs(free % self.cols - tc)
+            self.E[d, free] = self.config.gamma ** np.maximum(dist - 1, 0)
+            self.E[d, target] = 0.0
+            self.started[d] = 1
+        if self._sweep:
+            self.prio[self.free_cells[:self.n_free]] = 1.0
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.unknown = self.unknown_values()
+
+    def unknown_values(self) -> np.ndarray:
+        """What stepping into each unknown cell is worth under the freespace assumption:
+        ``gamma ** manhattan(cell, target)`` (an upper bound) while :attr:`optimistic`, or 1
+        while the target is unknown (any unknown cell may be the goal), lowered near teammates
+        (:meth:`_seen_teammate`); on the other legs ``unknown_cost`` extra steps are counted
+        (``gamma ** (manhattan + unknown_cost)``); NaN (nothing assumed) without the option."""
+        extra = 0.0 if self.optimistic else self.config.unknown_cost
+        if not self._optimistic or not math.isfinite(extra) or (
+                self.target < 0 and not self.optimistic):
+            return np.full(self.n_cells, np.nan)
+        if self.target < 0:
+            mates = [int(t) for t in self.mates if 0 <= t < self.n_cells]
+            if not mates:
+                return np.ones(self.n_cells)
+            near = np.maximum.reduce([self._nearness(t) for t in mates])
+            return np.asarray(1.0 - SPREAD_PENALTY * near)
+        tr, tc = divmod(self.target, self.cols)
+        cells = np.arange(self.n_cells)
+        dist = np.abs(cells // self.cols - tr) + np.abs(cells % self.cols - tc)
+        return np.asarray(self.config.gamma ** (dist + extra), dtype=np.float64)
 
     def _policy_action(self) -> int:
-        return int(kernels.boltzmann_choice(self.w[self.pos], self.nbr[self.pos], self.model,
+        x = self.pos
+        if self._greedy:
+            c = self.config
+            return int(kernels.greedy_choice(self.E[self.direction], self.w[x], self.nbr[x],
+                                             self.model, self.target, c.gamma, self.unknown,
+                                             self.rng.random()))
+        return int(kernels.boltzmann_choice(self.w[x], self.nbr[x], self.model,
                                             self.rng.random()))
 
     def _learn(self, x: int, a: int, y: int) -> PolicyValue | None:
         c = self.config
-        kernels.td_update(self.E[self.direction], self.w, x, a, y, self.target, c.alpha, c.beta,
-                          c.gamma, self._actor, c.w_max)
-        value = float(self.w[x, a])
+        w = self.w
+        delta = kernels.td_update(self.E[self.direction], w, x, a, y, self.target, c.alpha,
+                                  c.beta, c.gamma, self._actor, c.w_max)
+        if self._sweep:
+            self.prio[x] = max(float(self.prio[x]), abs(float(delta)), 2.0 * c.theta)
+        value = float(w[x, a])
         if c.merge == "mirrored" and self.direction == RETURN:
             return PolicyValue(self.cell_of(y), _OPP[a], value)
         return PolicyValue(self.cell_of(x), a, value)
@@ -380,8 +496,14 @@ class DynaAgent(AgentBase):
         c = self.config
         if c.planning == 0:
             return 0
-        u = self.rng.random((c.planning, 2))
         target = self.target
+        if self._sweep:
+            n = int(kernels.sweep_ac(self.E[self.direction], self.w, self.model, self.nbr,
+                                     self.unknown, target, self.prio, c.alpha, c.gamma,
+                                     self._actor, c.w_max, c.planning, c.theta))
+            self.leg.planning_updates += n
+            return n
+        u = self.rng.random((c.planning, 2))
         slot = int(self.slot[target]) if target >= 0 else -1
         n = int(kernels.hypothetical_steps(self.E[self.direction], self.w, self.model, self.nbr,
                                            self.free_cells, self.n_free, target, slot, c.alpha,
@@ -391,7 +513,15 @@ class DynaAgent(AgentBase):
 
     def _turn_around(self) -> None:
         occupied = (self.model == CellState.OCCUPIED).reshape(self.rows, self.cols)
-        self.w[...] = transform_policy(self.policy(), occupied).reshape(self.n_cells, N_ACTIONS)
+        if not self._separate:
+            self.w[...] = transform_policy(self.policy(), occupied).reshape(self.n_cells,
+                                                                            N_ACTIONS)
+        elif self.direction == OUTWARD and not self.return_ready:
+            # The return policy starts as the transform of the way out; from then on each
+            # direction keeps its own, so a return never undoes the way out (DESIGN §4).
+            out = self.W[OUTWARD].reshape(self.rows, self.cols, N_ACTIONS)
+            self.W[RETURN] = transform_policy(out, occupied).reshape(self.n_cells, N_ACTIONS)
+            self.return_ready = 1
 
     def receive_value(self, cell: Cell, action: int, value: float) -> bool:
         """Merge another agent's outward-frame policy value: ``w = (w + value) / 2``."""
@@ -407,15 +537,50 @@ class DynaAgent(AgentBase):
         if self.config.share_free:
             self._mark_free(x)
             self._mark_free(y)
-        if self.config.merge == "mirrored" and self.direction == RETURN:
-            x, a = y, _OPP[a]
-        v = (float(self.w[x, a]) + float(value)) / 2.0
+        if self.target < 0 and self.optimistic:
+            self._seen_teammate(y)
+        if self._separate:
+            # Each direction's policy in its own frame: the outward value as sent, the return
+            # one mirrored (once the return policy exists).
+            self._merge(self.W[OUTWARD], x, a, value)
+            if self.return_ready:
+                self._merge(self.W[RETURN], y, _OPP[a], value)
+        else:
+            if self.config.merge == "mirrored" and self.direction == RETURN:
+                x, a = y, _OPP[a]
+            self._merge(self.w, x, a, value)
+        self.leg.values_merged += 1
+        return True
+
+    def _nearness(self, cell: int) -> np.ndarray:
+        """``exp(-manhattan(x, cell) / SPREAD_RADIUS)`` for every cell ``x`` (cached)."""
+        got = self._near_cache.get(cell)
+        if got is None:
+            if len(self._near_cache) >= 64:
+                self._near_cache.clear()
+            rows, cols = np.divmod(np.arange(self.n_cells), self.cols)
+            d = np.abs(rows - cell // self.cols) + np.abs(cols - cell % self.cols)
+            got = self._near_cache[cell] = np.exp(-d / SPREAD_RADIUS)
+        return got
+
+    def _seen_teammate(self, cell: int) -> None:
+        """A teammate is near ``cell``: unknown cells near it are worth less to this robot, so
+        the fleet spreads over the frontier instead of following each other (DESIGN §5)."""
+        self.mates[:-1] = self.mates[1:]
+        self.mates[-1] = cell
+        old, self.unknown = self.unknown, self.unknown_values()
+        changed = np.flatnonzero((np.abs(self.unknown - old) > 1e-3) & (self.model == _UNKNOWN))
+        if self._sweep and changed.size:
+            nb = self.nbr[changed].ravel()
+            nb = nb[nb >= 0]
+            self.prio[nb[self.model[nb] == _FREE]] = 1.0
+
+    def _merge(self, w: np.ndarray, x: int, a: int, value: float) -> None:
+        v = (float(w[x, a]) + float(value)) / 2.0
         if self._actor == kernels.ACTOR_BOUNDED:
             w_max = self.config.w_max
             v = w_max if v > w_max else -w_max if v < -w_max else v
-        self.w[x, a] = v
-        self.leg.values_merged += 1
-        return True
+        w[x, a] = v
 
     def policy(self) -> np.ndarray:
         """``w[row, col, action]`` (a view)."""
@@ -435,20 +600,28 @@ class DynaQAgent(AgentBase):
 
     def __init__(self, agent_id: int, shape: tuple[int, int], start: Cell,
                  config: LearnerConfig, rng: np.random.Generator) -> None:
+        n_cells = shape[0] * shape[1]
+        self.prio = np.zeros(n_cells)
+        self._sweep = config.planner == "prioritized"
         super().__init__(agent_id, shape, start, config, rng)
         self.Q = np.zeros((2, self.n_cells, N_ACTIONS))
         self.next_cell = np.full((self.n_cells, N_ACTIONS), -1, dtype=np.int64)
         self.pairs = np.zeros(self.n_cells * N_ACTIONS, dtype=np.int64)
         self.n_pairs = 0
 
-    _STATE_ARRAYS = AgentBase._STATE_ARRAYS + ("Q", "next_cell", "pairs")
+    _STATE_ARRAYS = AgentBase._STATE_ARRAYS + ("Q", "next_cell", "pairs", "prio")
+
+    def _target_changed(self) -> None:
+        if self._sweep:
+            self.prio[(self.next_cell >= 0).any(axis=1)] = 1.0
     _STATE_SCALARS = AgentBase._STATE_SCALARS + ("n_pairs",)
 
     def _policy_action(self) -> int:
         acts = self.executable()
         if not acts:
             return -1
-        explore = self.rng.random() < self.config.epsilon
+        epsilon = 0.0 if self.config.execution == "greedy" else self.config.epsilon
+        explore = self.rng.random() < epsilon
         u = self.rng.random()
         if not explore:
             q = self.Q[self.direction, self.pos, acts]
@@ -462,13 +635,21 @@ class DynaQAgent(AgentBase):
         self.next_cell[x, a] = y
         q = self.Q[self.direction]
         tgt = 1.0 if y == self.target else self.config.gamma * q[y].max()
-        q[x, a] += self.config.q_alpha * (tgt - q[x, a])
+        change = self.config.q_alpha * (tgt - q[x, a])
+        q[x, a] += change
+        if self._sweep:
+            self.prio[x] = max(float(self.prio[x]), abs(float(change)), 2.0 * self.config.theta)
         return None
 
     def plan(self) -> int:
         c = self.config
         if c.planning == 0:
             return 0
+        if self._sweep:
+            n = int(kernels.sweep_q(self.Q[self.direction], self.next_cell, self.nbr, _OPP_ARR,
+                                    self.target, self.prio, c.gamma, c.planning, c.theta))
+            self.leg.planning_updates += n
+            return n
         u = self.rng.random(c.planning)
         n = int(kernels.q_planning_steps(self.Q[self.direction], self.pairs, self.n_pairs,
                                          self.next_cell, self.target, c.q_alpha, c.gamma, u))
@@ -486,6 +667,24 @@ class DynaQAgent(AgentBase):
 
 
 Agent = DynaAgent | DynaQAgent
+
+
+def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:
+    """A learner state written before separate directions and prioritized sweeping (one policy
+    ``w``, no queue), in today's layout; any other state unchanged."""
+    if "prio" in state or not isinstance(state.get("model"), np.ndarray):
+        return state
+    state = dict(state)
+    state["prio"] = np.zeros(state["model"].shape[0])
+    w = state.pop("w", None)
+    if isinstance(w, np.ndarray) and "W" not in state:
+        W = np.zeros((2, *w.shape), dtype=w.dtype)
+        W[0] = w
+        state["W"] = W
+        state["started"] = np.zeros(2, dtype=np.int64)
+        state["mates"] = np.full(SPREAD_MEMORY, -1, dtype=np.int64)
+        state["return_ready"] = 0
+    return state
 
 
 def make_agent(agent_id: int, shape: tuple[int, int], start: Cell, config: LearnerConfig,

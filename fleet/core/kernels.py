@@ -139,3 +139,245 @@ def q_planning_steps(Q: np.ndarray, pairs: np.ndarray, n_pairs: int, next_cell: 
             tgt = gamma * best
         Q[x, a] += alpha * (tgt - Q[x, a])
     return u.shape[0]
+
+
+# -- prioritized sweeping (Moore & Atkeson 1993; Sutton & Barto §8.4), DESIGN §3 -----------------
+
+@njit(cache=True)
+def entry_value(E: np.ndarray, model: np.ndarray, y: int, target: int, gamma: float,
+                unknown: np.ndarray) -> float:
+    """The value of stepping into ``y`` (on the grid) for the leg's target: the reward 1 for the
+    target, ``gamma * E[y]`` for a known FREE cell, NaN (no backup) for a known obstacle, and
+    ``unknown[y]`` for an UNKNOWN cell: NaN when nothing is assumed of the unknown (the papers),
+    an optimistic value under the freespace assumption otherwise (see
+    :meth:`fleet.core.agents.DynaAgent.unknown_values`), which directs the robot toward what it
+    has not seen.
+    """
+    if y == target:
+        return 1.0
+    s = model[y]
+    if s == FREE:
+        return gamma * E[y]
+    if s == OCCUPIED:
+        return math.nan
+    return unknown[y]
+
+
+@njit(cache=True)
+def _heap_push(hp: np.ndarray, hc: np.ndarray, size: int, p: float, c: int) -> int:
+    i = size
+    hp[i] = p
+    hc[i] = c
+    while i > 0:
+        parent = (i - 1) >> 1
+        if hp[parent] >= hp[i]:
+            break
+        hp[parent], hp[i] = hp[i], hp[parent]
+        hc[parent], hc[i] = hc[i], hc[parent]
+        i = parent
+    return size + 1
+
+
+@njit(cache=True)
+def _heap_pop(hp: np.ndarray, hc: np.ndarray, size: int) -> int:
+    """Remove the top (read it first from ``hp[0], hc[0]``); returns the new size."""
+    size -= 1
+    hp[0] = hp[size]
+    hc[0] = hc[size]
+    i = 0
+    while True:
+        left = 2 * i + 1
+        if left >= size:
+            break
+        j = left
+        if left + 1 < size and hp[left + 1] > hp[left]:
+            j = left + 1
+        if hp[i] >= hp[j]:
+            break
+        hp[i], hp[j] = hp[j], hp[i]
+        hc[i], hc[j] = hc[j], hc[i]
+        i = j
+    return size
+
+
+@njit(cache=True)
+def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
+             unknown: np.ndarray, target: int, prio: np.ndarray, alpha: float, gamma: float,
+             actor: int, w_max: float, budget: int, theta: float) -> int:
+    """Prioritized sweeping for Dyna-AC: at most ``budget`` backups; returns how many were made.
+
+    ``prio[cell]`` holds the cells waiting for a backup (> ``theta``) and persists between calls.
+    The cell of highest priority is taken first; its backup, on the world model, computes the value
+    ``q[a]`` of every executable action (:func:`entry_value`), moves each policy value by the
+    actor's rule ``w[x, a] += alpha * (q[a] - E[x])`` and sets ``E[x] = max q`` (a full backup:
+    the model is deterministic). When ``E[x]`` changed by more than ``theta``, its predecessors
+    (known FREE neighbours) are queued with priority ``gamma * change``.
+    """
+    n = prio.shape[0]
+    cap = n + 4 * budget + 8
+    hp = np.empty(cap)
+    hc = np.empty(cap, dtype=np.int64)
+    size = 0
+    for c in range(n):
+        if prio[c] > theta:
+            if model[c] == FREE and c != target:
+                size = _heap_push(hp, hc, size, prio[c], c)
+            else:
+                prio[c] = 0.0
+    done = 0
+    q = np.empty(4)
+    while size > 0 and done < budget:
+        p = hp[0]
+        x = hc[0]
+        size = _heap_pop(hp, hc, size)
+        if p != prio[x]:
+            continue  # stale: queued again with another priority, or done already
+        prio[x] = 0.0
+        best = -math.inf
+        for a in range(4):
+            q[a] = math.nan
+            y = nbr[x, a]
+            if y < 0:
+                continue
+            v = entry_value(E, model, y, target, gamma, unknown)
+            q[a] = v
+            if not math.isnan(v) and v > best:
+                best = v
+        if best == -math.inf:
+            continue
+        done += 1
+        e = E[x]
+        for a in range(4):
+            if not math.isnan(q[a]):
+                v = w[x, a] + alpha * (q[a] - e)
+                if actor == ACTOR_BOUNDED:
+                    if v > w_max:
+                        v = w_max
+                    elif v < -w_max:
+                        v = -w_max
+                w[x, a] = v
+        E[x] = best
+        change = abs(best - e)
+        if change <= theta:
+            continue
+        pr = gamma * change
+        for a in range(4):
+            pc = nbr[x, a]
+            if pc >= 0 and pc != target and model[pc] == FREE and pr > prio[pc]:
+                prio[pc] = pr
+                if size < cap:
+                    size = _heap_push(hp, hc, size, pr, pc)
+    return done
+
+
+@njit(cache=True)
+def sweep_q(Q: np.ndarray, next_cell: np.ndarray, nbr: np.ndarray, opposite: np.ndarray,
+            target: int, prio: np.ndarray, gamma: float, budget: int, theta: float) -> int:
+    """Prioritized sweeping for Dyna-Q (Sutton & Barto §8.4) on the observed transitions.
+
+    A backup of cell ``x`` sets ``Q[x, a] = 1`` for a transition into the target, else
+    ``gamma * max Q[y]``, for every observed ``(x, a) -> y``; predecessors of ``x`` (observed
+    transitions into it) are queued by ``gamma * change``. Returns the number of backups.
+    """
+    n = prio.shape[0]
+    cap = n + 4 * budget + 8
+    hp = np.empty(cap)
+    hc = np.empty(cap, dtype=np.int64)
+    size = 0
+    for c in range(n):
+        if prio[c] > theta:
+            size = _heap_push(hp, hc, size, prio[c], c)
+    done = 0
+    while size > 0 and done < budget:
+        p = hp[0]
+        x = hc[0]
+        size = _heap_pop(hp, hc, size)
+        if p != prio[x]:
+            continue
+        prio[x] = 0.0
+        change = 0.0
+        any_edge = False
+        for a in range(4):
+            y = next_cell[x, a]
+            if y < 0:
+                continue
+            any_edge = True
+            if y == target:
+                tgt = 1.0
+            else:
+                tgt = Q[y, 0]
+                for b in range(1, 4):
+                    if Q[y, b] > tgt:
+                        tgt = Q[y, b]
+                tgt *= gamma
+            d = abs(tgt - Q[x, a])
+            if d > change:
+                change = d
+            Q[x, a] = tgt
+        if not any_edge:
+            continue
+        done += 1
+        if change <= theta:
+            continue
+        pr = gamma * change
+        for b in range(4):
+            pc = nbr[x, b]
+            if pc >= 0 and next_cell[pc, opposite[b]] == x and pr > prio[pc]:
+                prio[pc] = pr
+                if size < cap:
+                    size = _heap_push(hp, hc, size, pr, pc)
+    return done
+
+
+@njit(cache=True)
+def greedy_choice(E: np.ndarray, w_row: np.ndarray, nbr_row: np.ndarray, model: np.ndarray,
+                  target: int, gamma: float, unknown: np.ndarray, u: float) -> int:
+    """The executable action of highest :func:`entry_value` (NaN counts 0); ties go to the
+    higher policy value, then uniformly by ``u``. -1 if none."""
+    best = -math.inf
+    for a in range(4):
+        y = nbr_row[a]
+        if y < 0 or model[y] == OCCUPIED:
+            continue
+        v = entry_value(E, model, y, target, gamma, unknown)
+        if math.isnan(v):
+            v = 0.0
+        if v > best:
+            best = v
+    if best == -math.inf:
+        return -1
+    tie = -math.inf
+    for a in range(4):
+        y = nbr_row[a]
+        if y < 0 or model[y] == OCCUPIED:
+            continue
+        v = entry_value(E, model, y, target, gamma, unknown)
+        if math.isnan(v):
+            v = 0.0
+        if v >= best - 1e-12 and w_row[a] > tie:
+            tie = w_row[a]
+    count = 0
+    for a in range(4):
+        y = nbr_row[a]
+        if y < 0 or model[y] == OCCUPIED:
+            continue
+        v = entry_value(E, model, y, target, gamma, unknown)
+        if math.isnan(v):
+            v = 0.0
+        if v >= best - 1e-12 and w_row[a] >= tie - 1e-12:
+            count += 1
+    k = int(u * count)
+    if k >= count:
+        k = count - 1
+    for a in range(4):
+        y = nbr_row[a]
+        if y < 0 or model[y] == OCCUPIED:
+            continue
+        v = entry_value(E, model, y, target, gamma, unknown)
+        if math.isnan(v):
+            v = 0.0
+        if v >= best - 1e-12 and w_row[a] >= tie - 1e-12:
+            if k == 0:
+                return a
+            k -= 1
+    return -1

@@ -28,6 +28,7 @@ class BlockReason(IntEnum):
     SAME_TARGET = 0  # two or more robots asked for the same cell: a deadlock
     SWAP = 1  # two robots face to face asked for each other's cell: a deadlock
     ROBOT_AHEAD = 2  # another robot stands in the target cell (the onboard sensor sees it)
+    RESERVED = 3  # the target enters a corridor another robot is travelling the other way: wait
 
 
 class DiscoveryKind(IntEnum):
@@ -59,7 +60,11 @@ LearnerKind = Literal["dyna-ac", "dyna-q"]
 Merge = Literal["mirrored", "literal"]
 Actor = Literal["paper", "bounded"]
 Escape = Literal["paper", "retreat"]
-Preset = Literal["default", "paper"]
+Preset = Literal["default", "paper", "v1"]
+Planner = Literal["uniform", "prioritized"]
+Exploration = Literal["none", "optimistic"]
+Execution = Literal["boltzmann", "greedy"]
+Directions = Literal["transform", "separate"]
 
 
 def check_choice(name: str, value: Any, kind: Any) -> None:
@@ -107,12 +112,39 @@ class LearnerConfig:
     """Dyna-Q exploration rate."""
     q_alpha: float = 0.5
     """Dyna-Q step size."""
+    planner: Planner = "prioritized"
+    """``uniform``: each hypothetical step from a random known cell with the policy's action (the
+    papers); ``prioritized``: prioritized sweeping, the cells whose value would change most first,
+    their predecessors from the world model (DESIGN §3)."""
+    exploration: Exploration = "optimistic"
+    """``none``: unknown cells are worth nothing until seen (the papers); ``optimistic``: planning
+    values an unknown cell as if the unknown were free (Dyna-AC), so the robot heads for what it
+    has not seen (DESIGN §3)."""
+    optimistic_legs: int = 3
+    """With ``optimistic``: the outward legs among the first this many value unknown cells
+    optimistically (the first crossing, then tries of shortcuts); later legs and every return
+    count ``unknown_cost`` more steps for them."""
+    unknown_cost: float = 8.0
+    """With ``optimistic``, on the other legs: an unknown cell is assumed free but costs this
+    many extra steps (a shortcut through the unknown is tried only when it would save more);
+    ``inf``: those legs keep to the known cells."""
+    execution: Execution = "greedy"
+    """``boltzmann``: real steps drawn from the policy (the papers); ``greedy``: the action of
+    highest planned value, ties by the policy, then at random (Dyna-Q: epsilon 0)."""
+    directions: Directions = "separate"
+    """With ``symmetric``: ``transform``, one policy transformed at each end (seed1 §2.2);
+    ``separate``: outward and return policies kept apart, the return one started by the transform
+    of the outward one at the first goal (DESIGN §4)."""
+    theta: float = 1e-6
+    """Prioritized sweeping: a cell is queued when its value would change by more than this."""
 
     def __post_init__(self) -> None:
         for name, kind in (("learner", LearnerKind), ("merge", Merge), ("actor", Actor),
-                           ("escape", Escape)):
+                           ("escape", Escape), ("planner", Planner),
+                           ("exploration", Exploration), ("execution", Execution),
+                           ("directions", Directions)):
             check_choice(name, getattr(self, name), kind)
-        for name in ("alpha", "beta", "q_alpha", "w_max"):
+        for name in ("alpha", "beta", "q_alpha", "w_max", "theta"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {v}")
@@ -122,6 +154,10 @@ class LearnerConfig:
             raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
         if not 0 <= self.planning <= 1_000_000:
             raise ValueError(f"planning must be in 0..1000000, got {self.planning}")
+        if not (self.unknown_cost >= 0):
+            raise ValueError(f"unknown_cost must be >= 0 (inf: never), got {self.unknown_cost}")
+        if not 0 <= self.optimistic_legs <= 1_000_000:
+            raise ValueError(f"optimistic_legs must be in 0..1000000, got {self.optimistic_legs}")
         if not 0 <= self.hold_conflicts <= 1000:
             raise ValueError(f"hold_conflicts must be in 0..1000, got {self.hold_conflicts}")
         if not 0 <= self.backoff_max_exp <= 16:
@@ -135,10 +171,16 @@ class LearnerConfig:
 
 
 #: ``paper``: the algorithm exactly as the papers write it. ``default``: dynafleet's measured
-#: improvements (README, "What the paper algorithm gets wrong").
+#: improvements (README, "What the paper algorithm gets wrong" and "Fewer real steps").
+#: ``v1``: the default before prioritized sweeping, optimistic exploration, greedy execution and
+#: separate directions: the papers' planning with the bounded actor, mirrored merge and retreat.
 PRESETS: dict[Preset, LearnerConfig] = {
-    "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False),
+    "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False,
+                           planner="uniform", exploration="none", execution="boltzmann",
+                           directions="transform"),
     "default": LearnerConfig(),
+    "v1": LearnerConfig(planner="uniform", exploration="none", execution="boltzmann",
+                        directions="transform"),
 }
 
 

@@ -27,6 +27,7 @@ from fleet.run_config import RunConfig
 from fleet.supervisor import Fleet
 from fleet.wire import messages as m
 from fleet.wire import world_messages as wm
+from fleet.wire.journal import read_journal, scan_bytes
 from fleet.wire.session import free_port
 
 #: A small floor: two robots, one black cell, the goal in the far corner.
@@ -178,13 +179,7 @@ class ContainerFleet:
         """Central's journal as it is now, read in another container of the state volume
         (a paused container runs no exec)."""
         r = self.project.exec(via, "cat", "/var/lib/dynafleet/central.journal", check=False)
-        out = []
-        for line in r.stdout.splitlines():
-            try:
-                out.append(json.loads(line))
-            except ValueError:
-                pass
-        return out
+        return scan_bytes(r.stdout.encode("utf-8")).records  # CRC-framed records
 
     # -- the end --------------------------------------------------------------------------------
     def finish(self) -> dict[str, Any]:
@@ -204,15 +199,10 @@ def results(out: Path, agents: int) -> tuple[dict[str, Any], list[dict[str, Any]
 
 
 def journal_steps(out: Path) -> list[tuple[int, int]]:
-    steps = []
-    for line in (out / "central.journal").read_text().splitlines():
-        try:
-            e = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(e, dict) and e.get("e") == "step":
-            steps.append((int(e["a"]), int(e["q"])))
-    return steps
+    """(agent, seq) of every step central's journal holds (its records are CRC-framed: read
+    them as central does)."""
+    return [(int(e["a"]), int(e["q"])) for e in read_journal(out / "central.journal")
+            if e.get("e") == "step"]
 
 
 def check_run(cf: ContainerFleet, end: dict[str, Any]) -> tuple[dict[str, Any],

@@ -128,31 +128,85 @@ def test_bundle_one_site(tmp_path: Path) -> None:
     assert load_maze(b.dir / "floor.maze") == load_maze(MAZE)
 
 
+def _zconf(path: Path, key: str) -> object:
+    import zenoh
+
+    return json.loads(zenoh.Config.from_file(str(path)).get_json(key))
+
+
+def _volumes(text: str, service: str) -> list[str]:
+    block = text.split(f"\n  {service}:\n", 1)[1].split("\n    networks:", 1)[0]
+    block = block.split("\n    volumes:\n", 1)[1]
+    return [json.loads(w) for w in re.findall(r'^      - (".*")$', block, flags=re.M)]
+
+
+def _creds(z: Path) -> dict[str, str]:
+    return dict(line.split(":", 1) for line in (z / "credentials.txt").read_text().split())
+
+
 def test_bundle_zenoh_files_are_per_process_with_fresh_passwords(tmp_path: Path) -> None:
+    """dynafleet secure-config's output, generated for the bundle: every process its own
+    user and password, the access control of the run's fleet, nothing readable by others,
+    each container mounting its own file and the routers the dictionary."""
     b = bd.write_bundle(_run(tmp_path), bd.ComposeSpec(), tmp_path / "b")
     z = b.dir / "zenoh"
     names = sorted(p.name for p in z.iterdir())
     assert names == ["agent-0.json5", "agent-1.json5", "central.json5", "credentials.txt",
-                     "monitor.json5", "router.json5", "world.json5"]
-    creds = dict(line.split(":", 1) for line in (z / "credentials.txt").read_text().split())
-    assert set(creds) == {"central", "agent", "monitor"}
-    assert not any(p.startswith("change-me") for p in creds.values())
+                     "monitor.json5", "operator.json5", "router.json5", "world.json5"]
+    creds = _creds(z)
+    assert set(creds) == {"central", "world", "agent-0", "agent-1", "monitor", "operator"}
+    assert len(set(creds.values())) == len(creds)
+    assert z.stat().st_mode & 0o077 == 0
     for p in z.iterdir():
         assert p.stat().st_mode & 0o077 == 0, p  # readable by their owner only
-    import zenoh
-
-    router = json.loads(zenoh.Config.from_file(str(z / "router.json5")).get_json(
-        "access_control"))
-    assert router["enabled"] and router["default_permission"] == "deny"
-    for name, user in (("central", "central"), ("world", "central"), ("agent-1", "agent"),
-                       ("monitor", "monitor")):
-        auth = json.loads(zenoh.Config.from_file(str(z / f"{name}.json5")).get_json(
-            "transport/auth/usrpwd"))
-        assert auth["user"] == user and auth["password"] == creds[user]
+    acl = _zconf(z / "router.json5", "access_control")
+    assert isinstance(acl, dict) and acl["enabled"] and acl["default_permission"] == "deny"
+    assert all(k.startswith("dynafleet/demo/") for r in acl["rules"] for k in r["key_exprs"])
+    assert _zconf(z / "router.json5", "transport/auth/usrpwd/dictionary_file") == \
+        "/etc/dynafleet/credentials.txt"
+    text = b.compose_file.read_text()
+    for name in ("central", "world", "agent-1", "monitor"):
+        auth = _zconf(z / f"{name}.json5", "transport/auth/usrpwd")
+        assert isinstance(auth, dict)
+        assert auth["user"] == name and auth["password"] == creds[name]
+    for service in ("world", "central", "agent-0", "agent-1"):
+        zenoh_mounts = [v for v in _volumes(text, service) if "/zenoh/" in v]
+        assert zenoh_mounts == [f"./zenoh/{service}.json5:/etc/dynafleet/zenoh.json5:ro"]
+    assert [v for v in _volumes(text, "router") if "zenoh" in v] == [
+        "./zenoh/router.json5:/etc/dynafleet/zenoh.json5:ro",
+        "./zenoh/credentials.txt:/etc/dynafleet/credentials.txt:ro"]
+    assert b.monitor_zenoh == z / "monitor.json5"
     # A second bundle draws other passwords.
     b2 = bd.write_bundle(_run(tmp_path), bd.ComposeSpec(), tmp_path / "b2")
-    assert (b2.dir / "zenoh" / "credentials.txt").read_text() != (
-        z / "credentials.txt").read_text()
+    other = _creds(b2.dir / "zenoh")
+    assert all(other[u] != creds[u] for u in creds)
+
+
+def test_bundle_over_tls_mounts_each_process_its_own_key(tmp_path: Path) -> None:
+    b = bd.write_bundle(_run(tmp_path), bd.ComposeSpec(proto="tls", router_port=17447),
+                        tmp_path / "b")
+    z = b.dir / "zenoh"
+    text = b.compose_file.read_text()
+    assert "./zenoh/tls:" not in text  # never the whole directory
+    for service, name in (("router", "router"), ("central", "central"), ("world", "world"),
+                          ("agent-1", "agent-1")):
+        tls = sorted(v for v in _volumes(text, service) if "/tls/" in v)
+        assert tls == sorted(f"./zenoh/tls/{f}:/etc/dynafleet/tls/{f}:ro"
+                             for f in ("ca.pem", f"{name}.pem", f"{name}.key")), service
+        assert (z / "tls" / f"{name}.key").stat().st_mode & 0o077 == 0
+    link = _zconf(z / "agent-1.json5", "transport/link/tls")
+    assert isinstance(link, dict) and link["enable_mtls"]
+    assert link["connect_private_key"] == "/etc/dynafleet/tls/agent-1.key"
+    # the host's monitor: the same certificates, by their place in the bundle
+    host = bd.host_monitor_file(b)
+    assert host != b.monitor_zenoh and host.stat().st_mode & 0o077 == 0
+    assert _zconf(host, "transport/link/tls/connect_private_key") == str(
+        z / "tls" / "monitor.key")
+    from cryptography import x509
+
+    cert = x509.load_pem_x509_certificate((z / "tls" / "router.pem").read_bytes())
+    names = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert {"router", "localhost"} <= set(names.get_values_for_type(x509.DNSName))
 
 
 def test_bundle_two_sites(tmp_path: Path) -> None:
@@ -167,40 +221,65 @@ def test_bundle_two_sites(tmp_path: Path) -> None:
     for k, router in ((0, "router-a"), (3, "router-b")):
         a = read_config(AgentConfig, b.dir / "config" / f"agent-{k}.json")
         assert a.net.connect == (f"tcp/{router}:7447",)
-    import zenoh
-
-    rb = json.loads(zenoh.Config.from_file(str(b.dir / "zenoh" / "router-b.json5")).get_json(
-        "transport/auth/usrpwd"))
-    assert rb["user"] == "router" and rb["dictionary_file"] == "/etc/dynafleet/credentials.txt"
-    acl = json.loads(zenoh.Config.from_file(str(b.dir / "zenoh" / "router-a.json5")).get_json(
-        "access_control"))
-    fleet = [s for s in acl["subjects"] if "central" in (s["usernames"] or [])][0]
-    assert "router" in fleet["usernames"]
-    zid = json.loads(zenoh.Config.from_file(str(b.dir / "zenoh" / "router-a.json5")).get_json(
-        "id"))
-    acl_b = json.loads(zenoh.Config.from_file(str(b.dir / "zenoh" / "router-b.json5"))
-                       .get_json("access_control"))
-    link = [s for s in acl_b["subjects"] if s["id"] == "site_a_router"][0]
-    assert link["zids"] == [zid]
-    assert any("site_a_router" in p["subjects"] and "fleet_rw" in p["rules"]
-               for p in acl_b["policies"])
+        assert _zconf(b.dir / "zenoh" / f"agent-{k}.json5", "connect/endpoints") == [
+            f"tcp/{router}:7447"]
+    z = b.dir / "zenoh"
+    assert not (z / "router.json5").exists()
+    # Router B logs in to A with a credential A's dictionary holds, and A's access control
+    # admits that link; B knows A's link by A's zenoh id.
+    rb = _zconf(z / "router-b.json5", "transport/auth/usrpwd")
+    assert isinstance(rb, dict)
+    assert rb["user"] == "router-b" and rb["password"] == _creds(z)["router-b"]
+    assert rb["dictionary_file"] == "/etc/dynafleet/credentials.txt"
+    assert _zconf(z / "router-b.json5", "connect/endpoints") == ["tcp/router-a:7447"]
+    acl = _zconf(z / "router-a.json5", "access_control")
+    assert isinstance(acl, dict)
+    link = [s for s in acl["subjects"] if s["id"] == "router-b"][0]
+    assert link["usernames"] == ["router-b"]
+    assert any(p["subjects"] == ["router-b"] and "link" in p["rules"]
+               for p in acl["policies"])
+    zid = _zconf(z / "router-a.json5", "id")
+    acl_b = _zconf(z / "router-b.json5", "access_control")
+    assert isinstance(acl_b, dict)
+    assert [s for s in acl_b["subjects"] if s["id"] == "router-a"][0]["zids"] == [zid]
+    assert any("router-a" in p["subjects"] and "link" in p["rules"] for p in acl_b["policies"])
+    for r in ("router-a", "router-b"):
+        assert [v for v in _volumes(text, r) if "zenoh" in v] == [
+            f"./zenoh/{r}.json5:/etc/dynafleet/zenoh.json5:ro",
+            "./zenoh/credentials.txt:/etc/dynafleet/credentials.txt:ro"]
     for net in ("site-a", "site-b", "wan"):
         assert re.search(rf"{net}:\n    internal: true", text)
+    # another bundle: other passwords, another zenoh id
+    b2 = bd.write_bundle(_run(tmp_path, agents=4, maze=MAZE), bd.ComposeSpec(sites=2),
+                         tmp_path / "b2")
+    assert _zconf(b2.dir / "zenoh" / "router-a.json5", "id") != zid
+    assert _creds(b2.dir / "zenoh")["router-b"] != rb["password"]
 
 
 def test_bundle_takes_secure_config_output_as_it_is(tmp_path: Path) -> None:
+    from fleet.secure import generate
+
     src = tmp_path / "secure"
     src.mkdir()
     with pytest.raises(ValueError, match="lacks the zenoh files"):
         bd.write_bundle(_run(tmp_path), bd.ComposeSpec(zenoh_dir=src), tmp_path / "b")
-    for n in ("router", "central", "world", "monitor", "agent-0", "agent-1"):
-        (src / f"{n}.json5").write_text(f'{{ mode: "{"router" if n == "router" else "client"}" }}')
-    (src / "tls").mkdir()
-    (src / "tls" / "ca.pem").write_text("x")
-    b = bd.write_bundle(_run(tmp_path), bd.ComposeSpec(zenoh_dir=src), tmp_path / "b")
+    generate(src, 2, "demo", tls=True, endpoint="tls/router:7447", mount=bd.ETC)
+    b = bd.write_bundle(_run(tmp_path), bd.ComposeSpec(zenoh_dir=src, proto="tls"),
+                        tmp_path / "b")
     text = b.compose_file.read_text()
-    assert text.count("./zenoh/tls:/etc/dynafleet/tls:ro") == 5
+    assert text.count("/etc/dynafleet/tls/ca.pem:ro") == 5
+    assert "./zenoh/tls/agent-1.key:/etc/dynafleet/tls/agent-1.key:ro" in _volumes(
+        text, "agent-1")
+    assert not any("agent-0.key" in v for v in _volumes(text, "agent-1"))
     assert (b.dir / "zenoh" / "agent-1.json5").read_text() == (src / "agent-1.json5").read_text()
+    # files that name what the containers do not have are refused before anything starts
+    (src / "tls" / "world.key").unlink()
+    with pytest.raises(ValueError, match="has no tls/world.key"):
+        bd.write_bundle(_run(tmp_path), bd.ComposeSpec(zenoh_dir=src), tmp_path / "b")
+    host = tmp_path / "host"
+    generate(host, 2, "demo")  # paths of this machine: no --mount
+    with pytest.raises(ValueError, match="secure-config --mount /etc/dynafleet"):
+        bd.write_bundle(_run(tmp_path), bd.ComposeSpec(zenoh_dir=host), tmp_path / "b")
 
 
 def test_yaml_writer() -> None:

@@ -25,10 +25,6 @@ TESTED = {
     "README.md": "the documentation",
     "Dockerfile": "make images, every docker test",
     "Dockerfile.deps": "make images, every docker test",
-    "zenoh-router-secure.json5": "the compose bundles' access control (test_containers)",
-    "zenoh-client-agent.json5": "the compose bundles' users (test_containers)",
-    "zenoh-client-central.json5": "the compose bundles' users (test_containers)",
-    "credentials.txt": "the compose bundles' router dictionary format (test_containers)",
     "systemd/dynafleet-router.service": "this file",
     "systemd/dynafleet-central.service": "this file",
     "systemd/dynafleet-world.service": "this file",
@@ -40,6 +36,42 @@ TESTED = {
 def test_deploy_holds_only_what_is_tested() -> None:
     files = sorted(str(p.relative_to(DEPLOY)) for p in DEPLOY.rglob("*") if p.is_file())
     assert files == sorted(TESTED)
+
+
+def test_no_fixed_secret_is_shipped() -> None:
+    """Credentials are generated per deployment (dynafleet secure-config, every bundle): the
+    repository holds no password, dictionary, key or zenoh file with credentials."""
+    tracked = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True,
+                             timeout=60)
+    if tracked.returncode != 0:
+        pytest.skip("not a git checkout")
+    names = [n for n in tracked.stdout.splitlines() if (REPO / n).is_file()]
+    for n in names:
+        assert not n.endswith(("credentials.txt", ".key", ".json5")), n
+    for n in names:
+        if n.startswith(("deploy/", "docs/")) or n == "README.md":
+            assert "change-me" not in (REPO / n).read_text(errors="replace"), n
+
+
+def test_units_name_the_files_secure_config_writes(tmp_path: Path) -> None:
+    """Every file a unit's process reads is one ``dynafleet secure-config --mount
+    /etc/dynafleet`` wrote (a bundle's zenoh/ is that output): the zenoh file it names, the
+    dictionary and certificates that file names, all under the unit's /etc/dynafleet."""
+    from fleet.secure import generate
+
+    for sites in (1, 2):
+        files = generate(tmp_path / f"s{sites}", 3, "lab", tls=True, sites=sites,
+                         mount=bd.ETC)
+        for path in [*files.routers.values(), *files.clients.values()]:
+            mounts = bd.zenoh_mounts(files.dir, path.name)
+            inside = [mnt.split(":")[1] for mnt in mounts]
+            assert inside[0] == str(bd.ETC / "zenoh.json5")
+            assert all(p.startswith(f"{bd.ETC}/") for p in inside)
+    for unit in ("dynafleet-router.service", "dynafleet-central.service",
+                 "dynafleet-world.service", "dynafleet-agent@.service"):
+        text = (UNITS / unit).read_text()
+        assert "secure-config" in text, unit
+    assert "credentials.txt" in (UNITS / "dynafleet-router.service").read_text()
 
 
 def _exec_start(unit: str, instance: str = "0") -> list[str]:

@@ -6,7 +6,6 @@ failed build each give one line naming what failed and where its log is."""
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import subprocess
 import sys
@@ -23,7 +22,6 @@ from fleet.containers.bundle import ComposeSpec, write_bundle
 from fleet.containers.demo import unique_project, wait_log
 from fleet.containers.engine import EngineError
 from fleet.containers.project import Project
-from fleet.containers.tls import add_tls, make_certificates
 from fleet.run_config import RunConfig
 from fleet.wire.session import free_port
 
@@ -83,16 +81,16 @@ def test_compose_demo_runs_the_physical_fleet_in_containers(tmp_path: Path) -> N
 
 
 def test_compose_demo_over_tls_with_its_own_zenoh_files(tmp_path: Path) -> None:
-    """What the switch to ``dynafleet secure-config`` takes: every process's zenoh file from a
-    directory as it is (here a bundle's own, given a throw-away CA), the links over TLS, the
-    host's monitor reaching the published router by its certificate's name."""
-    maze = tmp_path / "small.maze"
-    maze.write_text(SMALL)
-    run = RunConfig(maze=maze, agents=2, trials=2, out=tmp_path / "x", executor="physical")
+    """``dynafleet secure-config --tls --mount /etc/dynafleet``'s output taken as it is
+    (``--zenoh-dir``): every process its own credential and certificate, mutual TLS on every
+    link, each container mounting only its own key, the host's monitor reaching the published
+    router by its certificate's name."""
     secure = tmp_path / "secure"
-    shutil.copytree(write_bundle(run, ComposeSpec(), tmp_path / "plain").dir / "zenoh", secure)
-    make_certificates(secure)
-    add_tls(secure, "/etc/dynafleet/tls")
+    r = subprocess.run([sys.executable, "-m", "fleet.cli", "secure-config", "--agents", "2",
+                        "--fleet", "demo", "--tls", "--endpoint", "tls/router:7447", "--mount",
+                        "/etc/dynafleet", "--out", str(secure)], cwd=str(REPO),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
     project = unique_project()
     proc = _demo(tmp_path, "--view-port", "0", "--project", project, "--zenoh-dir",
                  str(secure), "--proto", "tls", "--json")
@@ -100,10 +98,12 @@ def test_compose_demo_over_tls_with_its_own_zenoh_files(tmp_path: Path) -> None:
     assert proc.returncode == 0, stdout[-3000:] + stderr[-3000:]
     out = tmp_path / "out"
     text = (out / "compose" / "compose.yml").read_text()
-    assert '"tls/0.0.0.0:7447"' in text and text.count("/etc/dynafleet/tls:ro") == 5
+    assert '"tls/0.0.0.0:7447"' in text and text.count("/etc/dynafleet/tls/ca.pem:ro") == 5
+    assert "./zenoh/tls:" not in text
     for k in range(2):
         assert '"tls/router:7447"' in (out / "compose" / "config" / f"agent-{k}.json"
                                        ).read_text().replace("\n", "").replace(" ", "")
+        assert text.count(f"/etc/dynafleet/tls/agent-{k}.key:ro") == 1
     assert json.loads((out / "summary.json").read_text())["agents_finished"] == 2
     left = Project(project, out / "compose" / "compose.yml", out / "logs").leftovers()
     assert not any(left.values()), left

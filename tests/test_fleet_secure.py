@@ -243,3 +243,50 @@ def test_run_secure_finishes(tmp_path: Path) -> None:
     conf = json.loads((out / "config" / "agent_1.json").read_text())
     assert conf["net"]["zenoh_config"].endswith("secure/agent-1.json5")
     assert conf["net"]["connect"][0].startswith("tls/")
+
+
+@pytest.mark.parametrize("tls", [False, True], ids=["usrpwd", "mtls"])
+def test_two_sites_link_with_their_own_credentials(tmp_path: Path, tls: bool) -> None:
+    """Two ``dynafleet router`` processes on ``generate(sites=2)``'s files, B linked to A
+    (logging in as router-b): agent 1, a client of B, says hello to central at A and steps,
+    its values reach agent 0 at A and back; B still holds agent 1 to its own keys."""
+    fleet = f"s{uuid.uuid4().hex[:8]}"
+    proto = "tls" if tls else "tcp"
+    ep = {r: f"{proto}/127.0.0.1:{free_port()}" for r in ("a", "b")}
+    files = generate(tmp_path / "secure", 2, fleet, tls=tls, sites=2, site_b=(1,),
+                     endpoint=ep["a"], endpoint_b=ep["b"])
+    f = Fleet.__new__(Fleet)
+    f.fleet, f.endpoint, f.files, f.tmp, f.procs, f.sessions = \
+        fleet, ep["a"], files, tmp_path, [], []
+    try:
+        f.spawn("router", "--listen", ep["a"], "--zenoh-config",
+                str(files.routers["router-a"]), log="router-a.log")
+        f.session("central", timeout_ms=20_000).close()  # router A is up
+        f.spawn("router", "--listen", ep["b"], "--connect", ep["a"], "--zenoh-config",
+                str(files.routers["router-b"]), log="router-b.log")
+        f.spawn("central", "--maze", str(MAZE), "--agents", "2", "--fleet", fleet,
+                "--router", ep["a"], "--zenoh-config", str(files.client("central")),
+                "--journal", str(tmp_path / "j"), log="central.log")
+        a0 = f.session("agent-0")
+        f.endpoint = ep["b"]
+        a1 = f.session("agent-1", timeout_ms=20_000)
+        assign = wait_until(lambda: _ask(a1, m.key_hello(fleet, 1), m.encode(m.Hello(1, 0))),
+                            60, "central at site A to answer agent 1 at site B")
+        assert isinstance(m.decode(assign[0], m.Assign), m.Assign)
+        assert _ask(a1, m.key_step(fleet, 1), m.encode(m.StepRequest(1, 1, (7, 9), 0)))
+        assert _ask(a1, m.key_hello(fleet, 0), m.encode(m.Hello(0, 0))) == []  # not its key
+        for sender, receiver, k in ((a1, a0, 1), (a0, a1, 0)):
+            sub, got, ev = _collect(receiver, f"dynafleet/{fleet}/coop/value/*")
+            value = m.encode(m.ValueMsg(k, 10**15, (1, 1), 1, 0.5))
+            ok = False
+            for _ in range(200):  # until the subscription has crossed the link
+                sender.put(m.key_value(fleet, 1 - k), b"forged")  # as the other: dropped
+                sender.put(m.key_value(fleet, k), value)
+                if ev.wait(0.05):
+                    ok = True
+                    break
+            assert ok, f"agent {k}'s values did not cross the link"
+            sub.undeclare()
+            assert set(got) == {value}
+    finally:
+        f.close()

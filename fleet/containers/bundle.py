@@ -8,11 +8,14 @@
 - ``config/<service>.json``: each process's whole configuration (``--config``), made by
   :class:`fleet.supervisor.FleetPlan` — the code ``dynafleet run`` gives its children — with the
   containers' paths; ``config/run.json`` is the host's view of the run, for collecting it;
-- ``zenoh/<process>.json5``: each process's zenoh file, mounted as its only one (the names the
-  hardening issue's ``dynafleet secure-config`` writes: ``router.json5``, ``central.json5``,
-  ``world.json5``, ``agent-K.json5``, ``monitor.json5``); today made from ``deploy/``'s
-  user/password and access-control files with passwords drawn for this bundle, or taken as they
-  are from ``ComposeSpec.zenoh_dir``;
+- ``zenoh/``: the deployment's secrets, made afresh for every bundle by
+  :func:`fleet.secure.generate` (``dynafleet secure-config``) with the containers' paths
+  (``/etc/dynafleet``): ``router.json5`` (two sites: ``router-a.json5``, ``router-b.json5``),
+  ``central.json5``, ``world.json5``, ``agent-K.json5``, ``monitor.json5`` (the host's, to
+  follow the fleet), ``operator.json5``, the routers' ``credentials.txt`` and with TLS
+  ``tls/``; or taken as they are from ``ComposeSpec.zenoh_dir`` (such output made with
+  ``--mount /etc/dynafleet``). Each container mounts its own zenoh file and only the files it
+  names (the routers the dictionary, everyone the CA and its own certificate and key);
 - the maze the world builds its floor from.
 
 Inside every container: its configuration is ``/etc/dynafleet/config.json``, its zenoh file
@@ -24,23 +27,30 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import secrets
 import shutil
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fleet.containers.images import IMAGE, ROOT
+from fleet.containers.images import IMAGE
 from fleet.options import write_config
 from fleet.run_config import RunConfig
 
-DEPLOY = ROOT / "deploy"
 ETC = Path("/etc/dynafleet")
 STATE = Path("/var/lib/dynafleet")
 ROUTER_PORT = 7447
 VIEW_PORT = 8080
-#: The zenoh files a bundle mounts, by process (issue 11's ``secure-config`` output names).
-ZENOH_FILES = ("router.json5", "central.json5", "world.json5", "monitor.json5")
+#: The zenoh files every bundle has (``dynafleet secure-config``'s names); the routers' are
+#: ``router.json5``, or ``router-a.json5`` and ``router-b.json5``, and one ``agent-K.json5``
+#: per agent.
+ZENOH_FILES = ("central.json5", "world.json5", "monitor.json5")
+#: What a process's zenoh file may name for its container to mount (under /etc/dynafleet).
+ZENOH_PATHS = ("transport/auth/usrpwd/dictionary_file", "transport/link/tls/root_ca_certificate",
+               "transport/link/tls/listen_certificate", "transport/link/tls/listen_private_key",
+               "transport/link/tls/connect_certificate", "transport/link/tls/connect_private_key")
+#: Where a container sees its other files (not a zenoh file's).
+_RESERVED = ("config.json", "resume.json", "zenoh.json5", "maze")
 
 
 @dataclass(frozen=True)
@@ -61,15 +71,15 @@ class ComposeSpec:
     restart_retries: int = 5
     """Restarts the engine makes of a process that failed (restart: on-failure:N)."""
     zenoh_dir: Path | None = None
-    """The zenoh files of ``dynafleet secure-config`` (one per process and tls/), used as they
-    are instead of the ones made from deploy/."""
+    """The zenoh files of ``dynafleet secure-config --mount /etc/dynafleet`` (one per process,
+    credentials.txt and tls/), used as they are instead of ones generated for the bundle."""
     image: str = IMAGE
     """The image every service runs (local; never pulled)."""
     stop_grace_s: int = 60
     """How long central and the world get to write their files when stopped."""
     proto: str = "tcp"
-    """The links' protocol: tcp, or tls (the zenoh files then carry the certificates, in
-    zenoh/tls/, mounted at /etc/dynafleet/tls)."""
+    """The links' protocol: tcp, or tls (mutual TLS: the generated zenoh files then carry a
+    fresh CA's certificates, in zenoh/tls/, each process's mounted under /etc/dynafleet/tls)."""
 
     def __post_init__(self) -> None:
         if self.proto not in ("tcp", "tls"):
@@ -111,88 +121,69 @@ def agent_service(k: int) -> str:
 
 # -- zenoh files --------------------------------------------------------------------------------
 
-def _json5(path: Path) -> Any:
-    import zenoh
+def write_zenoh_files(dest: Path, agents: int, sites: int, *, fleet: str, proto: str = "tcp",
+                      site_b: Collection[int] | None = None) -> Any:
+    """Every process's zenoh file, the routers' dictionary and with ``proto`` tls the
+    certificates, generated afresh into ``dest`` by :func:`fleet.secure.generate` with the
+    containers' paths and endpoints (the routers named by their services); its
+    :class:`fleet.secure.SecureFiles`. Nothing secret is printed."""
+    from fleet.secure import generate
 
-    return zenoh.Config.from_file(str(path))
-
-
-def _usrpwd(path: Path) -> tuple[str, str]:
-    auth = json.loads(_json5(path).get_json("transport/auth/usrpwd"))
-    return str(auth["user"]), str(auth["password"])
-
-
-_OFF = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
-
-
-def _write_json5(path: Path, data: dict[str, Any], origin: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(f"// Made by dynafleet for this bundle from {origin}; "
-                    f"passwords drawn for it.\n" + json.dumps(data, indent=1) + "\n",
-                    encoding="utf-8")
-    path.chmod(0o600)
-
-
-def write_zenoh_files(dest: Path, agents: int, sites: int) -> dict[str, str]:
-    """The processes' zenoh files from deploy/'s (user/password, access control), each role
-    with a password drawn here; returns user -> password."""
-    central_user, _ = _usrpwd(DEPLOY / "zenoh-client-central.json5")
-    agent_user, _ = _usrpwd(DEPLOY / "zenoh-client-agent.json5")
-    names = [central_user, agent_user, "monitor"] + (["router"] if sites == 2 else [])
-    users = {u: secrets.token_urlsafe(18) for u in names}
-    acl = json.loads(_json5(DEPLOY / "zenoh-router-secure.json5").get_json("access_control"))
-    if sites == 2:  # the other site's router carries its processes' messages: one of the fleet
-        for s in acl["subjects"]:
-            if central_user in (s.get("usernames") or []):
-                s["usernames"] = [*s["usernames"], "router"]
-    router: dict[str, Any] = {
-        "mode": "router", "scouting": _OFF, "access_control": acl,
-        "transport": {"auth": {"usrpwd": {"dictionary_file": str(ETC / "credentials.txt")}}},
-    }
-    origin = "deploy/zenoh-router-secure.json5"
+    tls = proto == "tls"
     if sites == 1:
-        _write_json5(dest / "router.json5", router, origin)
-    else:
-        # Router B logs in to router A as "router" (one of the fleet in A's access control);
-        # router A does not log in to B, so B's access control knows A's link by A's zenoh id.
-        b = json.loads(json.dumps(router))
-        router["id"] = secrets.token_hex(16)
-        b["transport"]["auth"]["usrpwd"].update({"user": "router", "password": users["router"]})
-        acl_b = b["access_control"]
-        acl_b["subjects"].append({"id": "site_a_router", "zids": [router["id"]]})
-        fleet_rules = [s["id"] for s in acl["subjects"] if "router" in (s.get("usernames") or [])]
-        for policy in acl_b["policies"]:
-            if set(policy.get("subjects") or []) & set(fleet_rules):
-                policy["subjects"] = [*policy["subjects"], "site_a_router"]
-        _write_json5(dest / "router-a.json5", router, origin)
-        _write_json5(dest / "router-b.json5", b, origin)
-    (dest / "credentials.txt").write_text(
-        "".join(f"{u}:{p}\n" for u, p in users.items()), encoding="utf-8")
-    (dest / "credentials.txt").chmod(0o600)
-
-    def client(user: str) -> dict[str, Any]:
-        return {"mode": "client", "scouting": _OFF,
-                "transport": {"auth": {"usrpwd": {"user": user, "password": users[user]}}}}
-
-    _write_json5(dest / "central.json5", client(central_user),
-                 "deploy/zenoh-client-central.json5")
-    _write_json5(dest / "world.json5", client(central_user),
-                 "deploy/zenoh-client-central.json5 (the world is on central's side)")
-    _write_json5(dest / "monitor.json5", client("monitor"),
-                 "the monitor subject of deploy/zenoh-router-secure.json5")
-    for k in range(agents):
-        _write_json5(dest / f"agent-{k}.json5", client(agent_user),
-                     "deploy/zenoh-client-agent.json5")
-    return users
+        return generate(dest, agents, fleet, tls=tls, endpoint=f"{proto}/router:{ROUTER_PORT}",
+                        mount=ETC)
+    return generate(dest, agents, fleet, tls=tls, endpoint=f"{proto}/router-a:{ROUTER_PORT}",
+                    endpoint_b=f"{proto}/router-b:{ROUTER_PORT}", sites=2, site_b=site_b,
+                    mount=ETC)
 
 
 def _check_zenoh_dir(src: Path, agents: int, sites: int) -> None:
-    need = ["central.json5", "world.json5", "monitor.json5"]
+    need = list(ZENOH_FILES)
     need += ["router.json5"] if sites == 1 else ["router-a.json5", "router-b.json5"]
     need += [f"agent-{k}.json5" for k in range(agents)]
     missing = [n for n in need if not (src / n).is_file()]
     if missing:
         raise ValueError(f"{src} lacks the zenoh files {', '.join(missing)}")
+
+
+def zenoh_mounts(zdir: Path, file: str) -> list[str]:
+    """The mounts of a process whose zenoh file is ``zdir/file``: that file as
+    /etc/dynafleet/zenoh.json5, and every file it names (the dictionary, the CA, its own
+    certificate and key) from ``zdir`` where it names it, read-only; nothing else of ``zdir``.
+    ValueError when it names a file that is not there, or one outside /etc/dynafleet."""
+    import zenoh
+
+    from fleet.wire.session import _one_line
+
+    try:
+        conf = zenoh.Config.from_file(str(zdir / file))
+    except Exception as exc:
+        raise ValueError(f"zenoh file {zdir / file} is not valid: {_one_line(exc)}") from None
+    mounts = [f"./zenoh/{file}:{ETC / 'zenoh.json5'}:ro"]
+    for key in ZENOH_PATHS:
+        try:
+            value = json.loads(conf.get_json(key))
+        except Exception:
+            continue
+        if not isinstance(value, str) or not value:
+            continue
+        path = Path(value)
+        try:
+            rel = path.relative_to(ETC)
+        except ValueError:
+            raise ValueError(f"{zdir / file} names {value} ({key}), which its container does "
+                             f"not have: files for a bundle name {ETC}/... (dynafleet "
+                             f"secure-config --mount {ETC})") from None
+        if str(rel) in _RESERVED:
+            raise ValueError(f"{zdir / file} names {value} ({key}), where its container "
+                             f"has another file")
+        if not (zdir / rel).is_file():
+            raise ValueError(f"{zdir / file} names {value} ({key}), but {zdir} has no {rel}")
+        mount = f"./zenoh/{rel}:{path}:ro"
+        if mount not in mounts:
+            mounts.append(mount)
+    return mounts
 
 
 # -- compose.yml ---------------------------------------------------------------------------------
@@ -266,16 +257,16 @@ def write_bundle(run: RunConfig, spec: ComposeSpec, dest: Path) -> Bundle:
     if dest.exists():
         shutil.rmtree(dest)
     (dest / "config").mkdir(parents=True)
+    site_b = set(spec.site_b if spec.site_b is not None else
+                 range(run.agents // 2, run.agents)) if spec.sites == 2 else set()
     zdir = dest / "zenoh"
     if spec.zenoh_dir is not None:
         _check_zenoh_dir(spec.zenoh_dir, run.agents, spec.sites)
         shutil.copytree(spec.zenoh_dir, zdir)
     else:
-        write_zenoh_files(zdir, run.agents, spec.sites)
+        write_zenoh_files(zdir, run.agents, spec.sites, fleet=run.fleet, proto=spec.proto,
+                          site_b=site_b)
     shutil.copy(run.maze, dest / "floor.maze")
-
-    site_b = set(spec.site_b if spec.site_b is not None else
-                 range(run.agents // 2, run.agents)) if spec.sites == 2 else set()
     inside = dataclasses.replace(run, out=STATE, maze=ETC / "maze",
                                  zenoh_config=ETC / "zenoh.json5", router=None, progress=False,
                                  view=None)
@@ -286,15 +277,12 @@ def write_bundle(run: RunConfig, spec: ComposeSpec, dest: Path) -> Bundle:
                proto=spec.proto)
     nets = {"a": "fleet" if spec.sites == 1 else "site-a", "b": "site-b"}
     services: dict[str, Any] = {}
-    zenoh = zdir
 
     def conf(name: str, config: Any) -> str:
         return f"./config/{write_config(config, dest / 'config' / f'{name}.json').name}"
 
-    def zmount(file: str) -> str:
-        return f"./zenoh/{file}:{ETC / 'zenoh.json5'}:ro"
-
-    tls = ["./zenoh/tls:/etc/dynafleet/tls:ro"] if (zenoh / "tls").is_dir() else []
+    def zmount(file: str) -> list[str]:
+        return zenoh_mounts(zdir, file)
     # routers
     for site in ("a", "b")[: spec.sites]:
         name = routers[site]
@@ -305,10 +293,7 @@ def write_bundle(run: RunConfig, spec: ComposeSpec, dest: Path) -> Bundle:
             networks.append("wan")
         if site == "b":
             cmd += ["--connect", f"{spec.proto}/{routers['a']}:{ROUTER_PORT}"]
-        zfile = "router.json5" if spec.sites == 1 else f"{name}.json5"
-        creds = ([f"./zenoh/credentials.txt:{ETC / 'credentials.txt'}:ro"]
-                 if (zenoh / "credentials.txt").is_file() else [])
-        svc = _service(spec, cmd, [zmount(zfile), *creds, *tls], networks, "router")
+        svc = _service(spec, cmd, zmount(f"{name}.json5"), networks, "router")
         svc["restart"] = "unless-stopped"
         svc["stop_grace_period"] = "10s"
         if site == "a" and spec.router_port is not None:
@@ -322,8 +307,8 @@ def write_bundle(run: RunConfig, spec: ComposeSpec, dest: Path) -> Bundle:
         wc = dataclasses.replace(plan.world_config(), state=STATE / "floor.json")
         services["world"] = _service(
             spec, ["dynafleet", "world", "--config", str(ETC / "config.json")],
-            [f"{conf('world', wc)}:{ETC / 'config.json'}:ro", zmount("world.json5"),
-             f"./floor.maze:{ETC / 'maze'}:ro", f"state:{STATE}", *tls],
+            [f"{conf('world', wc)}:{ETC / 'config.json'}:ro", *zmount("world.json5"),
+             f"./floor.maze:{ETC / 'maze'}:ro", f"state:{STATE}"],
             [nets["a"]], "world")
         services["world"]["depends_on"] = [routers["a"]]
         b.services["world"], b.site["world"], b.networks["world"] = "world", "a", nets["a"]
@@ -332,8 +317,8 @@ def write_bundle(run: RunConfig, spec: ComposeSpec, dest: Path) -> Bundle:
     if run.executor == "grid":
         cc = dataclasses.replace(cc, maze=ETC / "maze")
     cmd = ["dynafleet", "central", "--config", str(ETC / "config.json")]
-    mounts = [f"{conf('central', cc)}:{ETC / 'config.json'}:ro", zmount("central.json5"),
-              f"state:{STATE}", *tls]
+    mounts = [f"{conf('central', cc)}:{ETC / 'config.json'}:ro", *zmount("central.json5"),
+              f"state:{STATE}"]
     if run.executor == "grid":
         mounts.append(f"./floor.maze:{ETC / 'maze'}:ro")
     central = _service(spec, cmd, mounts, [nets["a"]], "central")
@@ -356,7 +341,7 @@ def write_bundle(run: RunConfig, spec: ComposeSpec, dest: Path) -> Bundle:
                   f"fi; exec dynafleet agent --config {ETC}/config.json")
         svc = _service(spec, ["sh", "-c", script],
                        [f"{fresh}:{ETC / 'config.json'}:ro", f"{resume}:{ETC / 'resume.json'}:ro",
-                        zmount(f"agent-{k}.json5"), f"state:{STATE}", *tls], [nets[site]],
+                        *zmount(f"agent-{k}.json5"), f"state:{STATE}"], [nets[site]],
                        "agent")
         svc["depends_on"] = [routers[site]]
         if k in spec.net_admin:

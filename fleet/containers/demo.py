@@ -2,15 +2,16 @@
 containers (DESIGN §15.3).
 
 Router, world, central (physical executor) and the agents, each its own container of the local
-``dynafleet:latest`` image on a private network, every process with its own zenoh file
-(user/password and access control today, see :mod:`fleet.containers.bundle`); central's live
-view is published on ``127.0.0.1:VIEW_PORT``. The host follows the fleet's progress as the
-access control's ``monitor`` through the router, published on a free loopback port, and prints
-it; when every agent has finished, central and the world are stopped (they write their files),
-the run's files are copied out of the state volume into ``OUT`` (``runs/compose-demo``), every
-container's log into ``OUT/logs/``, the project is taken down (containers, networks, volumes)
-and ``legs.csv``, ``summary.json``, ``tables/``, ``figures/`` and ``camera/`` are made by the
-code ``dynafleet run`` and ``dynafleet demo`` end with.
+``dynafleet:latest`` image on a private network, every process with its own zenoh file and
+credential, generated afresh for the run (``dynafleet secure-config``: user/password, access
+control per role and key, with ``--proto tls`` mutual TLS; see :mod:`fleet.containers.bundle`);
+central's live view is published on ``127.0.0.1:VIEW_PORT``. The host follows the fleet's
+progress as the access control's ``monitor`` through the router, published on a free loopback
+port, and prints it; when every agent has finished, central and the world are stopped (they
+write their files), the run's files are copied out of the state volume into ``OUT``
+(``runs/compose-demo``), every container's log into ``OUT/logs/``, the project is taken down
+(containers, networks, volumes) and ``legs.csv``, ``summary.json``, ``tables/``, ``figures/``
+and ``camera/`` are made by the code ``dynafleet run`` and ``dynafleet demo`` end with.
 
 Every failure (no engine, the image missing, the view's port in use, a container that does not
 come up or exits) is one line naming the container, why, and where its log is; exit code 1.
@@ -70,11 +71,13 @@ class ComposeDemoConfig:
     json: bool = False
     """Progress and results as JSON lines on stdout."""
     zenoh_dir: Path | None = None
-    """Every process's zenoh file from this directory as it is (dynafleet secure-config's
-    output: router.json5, central.json5, world.json5, agent-K.json5, monitor.json5, tls/)
-    instead of the ones made from deploy/."""
+    """Every process's zenoh file from this directory as it is (the output of dynafleet
+    secure-config --mount /etc/dynafleet, with --fleet demo: router.json5 or
+    router-a/router-b.json5, central.json5, world.json5, agent-K.json5, monitor.json5,
+    credentials.txt, tls/) instead of ones generated for the run."""
     proto: Literal["tcp", "tls"] = "tcp"
-    """The links' protocol (tls: the zenoh files carry the certificates)."""
+    """The links' protocol (tls: mutual TLS, the generated zenoh files carry certificates of a
+    CA made for the run)."""
     write_only: bool = False
     """Only write the bundle into OUT/compose (compose file, every process's configuration
     and zenoh file), e.g. to run the processes on machines of their own; no engine needed."""

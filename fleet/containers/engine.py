@@ -35,8 +35,9 @@ def _env() -> dict[str, str]:
 def run(args: Sequence[str], what: str, timeout_s: float = 120.0, check: bool = True,
         input_bytes: bytes | None = None, **kw: Any) -> subprocess.CompletedProcess[str]:
     """Run a command; on failure or timeout an :class:`EngineError` naming ``what``."""
+    env = {**_env(), **kw.pop("env", {})}  # a caller's variables over the engine's
     try:
-        r = subprocess.run(list(args), capture_output=True, timeout=timeout_s, env=_env(),
+        r = subprocess.run(list(args), capture_output=True, timeout=timeout_s, env=env,
                            input=input_bytes, **kw)
     except FileNotFoundError:
         raise EngineError(f"{what}: {args[0]} is not installed") from None

@@ -1,7 +1,9 @@
-"""Throw-away TLS material for the benchmarks and tests (DESIGN §15.2): a CA and one router
-certificate naming every router service, made with ``openssl``, and the zenoh files of a bundle
-given TLS. The hardening issue's ``dynafleet secure-config`` makes the real thing (per-process
-certificates, mutual TLS); a bundle takes its output as it is (``ComposeSpec.zenoh_dir``)."""
+"""Throw-away TLS material for the benchmarks (DESIGN §15.2): a CA and one router certificate
+naming every router service, made with ``openssl``, and a bundle's zenoh files given TLS
+(server-authenticated only: the clients check the router, not the other way round). A bundle
+with ``ComposeSpec(proto="tls")`` gets the real thing from :func:`fleet.secure.generate`
+(``dynafleet secure-config --tls``: per-process certificates, mutual TLS), and takes such
+output as it is (``ComposeSpec.zenoh_dir``)."""
 
 from __future__ import annotations
 
@@ -42,14 +44,18 @@ def make_certificates(dest: Path, days: int = 2) -> Path:
 
 
 def add_tls(zenoh_dir: Path, certs: str) -> None:
-    """Give a bundle's zenoh files (JSON after one comment line) TLS: the routers their
-    certificate, everyone the CA, the certificates under ``certs`` (their path inside)."""
+    """Give a bundle's zenoh files (JSON after ``//`` comment lines, as
+    :func:`fleet.secure.generate` writes them) TLS: the routers their certificate, everyone
+    the CA, the certificates under ``certs`` (their path inside)."""
     for f in zenoh_dir.glob("*.json5"):
-        head, _, body = f.read_text(encoding="utf-8").partition("\n")
+        lines = f.read_text(encoding="utf-8").splitlines(keepends=True)
+        n = next((i for i, line in enumerate(lines) if not line.startswith("//")), len(lines))
+        head, body = "".join(lines[:n]), "".join(lines[n:])
         data = json.loads(body)
         tls: dict[str, Any] = {"root_ca_certificate": f"{certs}/ca.pem"}
         if data.get("mode") == "router":
             tls.update({"listen_private_key": f"{certs}/router.key",
                         "listen_certificate": f"{certs}/router.pem"})
         data.setdefault("transport", {}).setdefault("link", {})["tls"] = tls
-        f.write_text(head + "\n" + json.dumps(data, indent=1) + "\n", encoding="utf-8")
+        f.write_text(head + json.dumps(data, indent=1) + "\n", encoding="utf-8")
+        f.chmod(0o600)

@@ -295,7 +295,9 @@ def generate(out: Path, agents: int, fleet: str, *, tls: bool = False,
     head = (f"dynafleet secure-config: fleet {fleet!r}, {agents} agents"
             f"{', two sites' if sites == 2 else ''}{', mutual TLS' if tls else ''} (DESIGN "
             f"§14). Generated: keep this directory private.")
-    zid_a = secrets.token_hex(16)  # two sites: how router B's access control knows A's link
+    # Two sites: how router B's access control knows A's link. Zenoh refuses an id with a
+    # leading 0 nibble, so the first hex digit is drawn from 1-f.
+    zid_a = "123456789abcdef"[secrets.randbelow(15)] + secrets.token_hex(16)[1:]
     router_files: dict[str, Path] = {}
     for r in routers:
         usrpwd: dict[str, Any] = {"dictionary_file": str(seen / "credentials.txt")}

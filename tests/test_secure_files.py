@@ -182,3 +182,10 @@ def test_cli_two_sites_prints_no_secret(tmp_path: Path) -> None:
         "tcp/router-b:7447"]
     assert _conf(tmp_path / "s" / "agent-1.json5", "connect/endpoints") == [
         "tcp/router-a:7447"]
+
+
+def test_router_a_zenoh_id_is_always_one_zenoh_accepts(tmp_path: Path) -> None:
+    # A fresh id every time; zenoh refuses one with a leading 0 (a 1 in 16 draw before).
+    for k in range(48):
+        f = generate(tmp_path / str(k), 1, "lab", sites=2, site_b=(0,), mount=ETC)
+        assert _conf(f.dir / "router-a.json5", "id")[0] != "0"

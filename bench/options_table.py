@@ -24,6 +24,7 @@ from bench.machine import describe
 from fleet.core.learner import PRESETS, LearnerConfig
 from fleet.core.maze import Maze, generate_maze, load_maze, shortest_path_length
 from fleet.core.sim import run_fleet
+from fleet.core.traffic import resolve_traffic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,13 +46,13 @@ def config_of(changes: dict[str, Any]) -> LearnerConfig:
 
 def one_run(job: tuple[Maze, int, dict[str, Any], int, int, str]) -> list[list[dict[str, Any]]]:
     maze, agents, changes, trials, run, traffic = job
-    kw = {"traffic": traffic} if traffic != "none" else {}
-    fr = run_fleet(maze, agents, config_of(changes), trials, seed=2, run=run, **kw)
+    mode = resolve_traffic(traffic, changes.get("preset", "default"))
+    fr = run_fleet(maze, agents, config_of(changes), trials, seed=2, run=run, traffic=mode)
     return [[s.counts() for s in legs] for legs in fr.legs]
 
 
 def runs(pool: ProcessPoolExecutor, maze: Maze, agents: int, changes: dict[str, Any],
-         trials: int, n: int, traffic: str = "none") -> list[list[list[dict[str, Any]]]]:
+         trials: int, n: int, traffic: str = "auto") -> list[list[list[dict[str, Any]]]]:
     jobs = [(maze, agents, changes, trials, r, traffic) for r in range(n)]
     return list(pool.map(one_run, jobs, chunksize=max(1, n // 8)))
 
@@ -154,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mazes", default="mazes/two_robot.maze,mazes/random20x20.maze,"
                                       "mazes/random40x40.maze")
     p.add_argument("--fleet-mazes", default="mazes/random20x20.maze")
-    p.add_argument("--traffic", default="none",
+    p.add_argument("--traffic", default="auto",
                    help="comma-separated traffic modes for the fleet table")
     a = p.parse_args(argv)
     tables = set(a.tables.split(","))

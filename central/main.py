@@ -32,6 +32,7 @@ from central.service import CentralExecutor, StepService, rank_for
 from fleet.core.grid_executor import GridExecutor
 from fleet.core.learner import PRESETS, Preset
 from fleet.core.maze import load_maze
+from fleet.core.traffic import TrafficChoice, TrafficMode, check_traffic_choice, resolve_traffic
 from fleet.wire.session import (
     CLOSE_TIMEOUT_S,
     NetConfig,
@@ -52,6 +53,10 @@ class CentralConfig:
     """The fleet's name and its routers."""
     preset: Preset = "default"
     """Learner preset of the fleet: its escape rule decides the arbitration ranks."""
+    traffic: TrafficChoice = "auto"
+    """Corridor reservations (DESIGN §6): none (the papers' rule: robots may meet face to face
+    in a one-cell corridor), reservations (a corridor is entered only with its traffic), or auto:
+    reservations with the default preset, none with paper and v1."""
     agents: int | None = None
     """Fleet size; default: the number of starts in the maze."""
     journal: Path | None = None
@@ -91,6 +96,7 @@ class CentralConfig:
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        check_traffic_choice(self.traffic)
         if self.executor not in ("grid", "physical"):
             raise ValueError(f"central's executor {self.executor!r} is not available here; "
                              f"use one of grid, physical")
@@ -113,6 +119,11 @@ class CentralConfig:
             raise ValueError(f"cruise must be in [0.5, 20] rad/s, got {self.cruise_wheel_rad_s}")
         if not 0.0 <= self.grace_s <= 3600.0:
             raise ValueError(f"grace_s must be in [0, 3600], got {self.grace_s}")
+
+    @property
+    def traffic_mode(self) -> TrafficMode:
+        """The corridor rule in force (``auto`` resolved by the preset)."""
+        return resolve_traffic(self.traffic, self.preset)
 
 
 @dataclass
@@ -158,9 +169,10 @@ def _grid_executor(config: CentralConfig) -> tuple[GridExecutor, int]:
     assert config.maze is not None
     maze = load_maze(config.maze)
     agents = config.agents if config.agents is not None else len(maze.starts)
-    ex = GridExecutor(maze, agents, rank_for(config.preset, agents), placed=False)
+    ex = GridExecutor(maze, agents, rank_for(config.preset, agents), placed=False,
+                      traffic=config.traffic_mode)
     print(f"central: fleet {config.net.fleet!r}, maze {maze.name} {maze.rows}x{maze.cols}, "
-          f"{agents} agents", flush=True)
+          f"{agents} agents, traffic {config.traffic_mode}", flush=True)
     return ex, agents
 
 
@@ -217,7 +229,7 @@ def _physical_executor(config: CentralConfig, session: Any, port: Any = None) ->
                           camera_rate_hz=hz,
                           controller=drive_config(cruise, period, WHEEL_RADIUS_M),
                           on_track=None if stream is None else stream.on_track,
-                          lifted=_left_the_floor(config.journal))
+                          lifted=_left_the_floor(config.journal), traffic=config.traffic_mode)
     return _Physical(ex, hz, stream=stream)
 
 
@@ -334,7 +346,7 @@ def _start_physical(config: CentralConfig, session: Any, service: StepService,
     print(f"central: fleet {config.net.fleet!r}, physical executor, grid "
           f"{service.grid_shape[0]}x{service.grid_shape[1]}, {service.n_agents} agents, "
           f"starts {[r.start for r in service.records.values()]}, goal {ex.goal}, "
-          f"link {config.link}, {phys.hz:g} Hz", flush=True)
+          f"link {config.link}, {phys.hz:g} Hz, traffic {config.traffic_mode}", flush=True)
 
 
 def _loop(stop: threading.Event, node: CentralNode, service: StepService,

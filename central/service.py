@@ -33,6 +33,7 @@ from fleet.core.grid import Cell, Outcome
 from fleet.core.grid_executor import GridExecutor
 from fleet.core.learner import PRESETS, BlockReason, Preset
 from fleet.core.maze import Maze
+from fleet.core.traffic import TrafficMode
 from fleet.wire import messages as m
 from fleet.wire.journal import Journal, Sync
 
@@ -159,11 +160,12 @@ class StepService:
 
     @classmethod
     def grid(cls, maze: Maze, agents: int, rank: Mapping[int, int] | None,
-             journal: Path | None = None, journal_sync: Sync = "record") -> StepService:
+             journal: Path | None = None, journal_sync: Sync = "record",
+             traffic: TrafficMode = "none") -> StepService:
         """The grid executor's service: steps answered from ``maze`` (robots count from the
-        moment their agents join)."""
-        return cls(GridExecutor(maze, agents, rank, placed=False), agents, journal,
-                   journal_sync)
+        moment their agents join), with corridor reservations when ``traffic`` says so."""
+        return cls(GridExecutor(maze, agents, rank, placed=False, traffic=traffic), agents,
+                   journal, journal_sync)
 
     # -- journal --------------------------------------------------------------------------------
     def _log(self, entry: dict[str, Any]) -> None:
@@ -186,7 +188,8 @@ class StepService:
             g, y = e.get("g"), e.get("y")
             if (cell is None or type(q) is not int or not rec.last_seq < q <= m.MAX_SEQ
                     or type(o) is not int or not 0 <= o <= 2 or type(r) is not int
-                    or not 0 <= r <= 2 or type(g) is not bool or type(y) is not bool):
+                    or not 0 <= r <= max(BlockReason) or type(g) is not bool
+                    or type(y) is not bool):
                 return False
             reply = m.StepReply(m.CENTRAL_ID, q, k, o, cell, g, r, y)
             rec.cell, rec.last_seq, rec.last_reply = reply.cell, reply.seq, reply

@@ -1,8 +1,8 @@
 """``dynafleet experiment``: fast in-process sweeps that reproduce (and extend) the papers.
 
-Every configuration of the sweep (agents x loss x planning x merge) runs ``--runs`` independent
-seeded runs of the in-process fleet simulator (:mod:`fleet.core.sim`), spread over the
-machine's cores.
+Every configuration of the sweep (agents x loss x planning x merge x traffic) runs ``--runs``
+independent seeded runs of the in-process fleet simulator (:mod:`fleet.core.sim`), spread over
+the machine's cores.
 Outputs (see the README): ``legs.csv`` (byte-identical for the same arguments), ``summary.json``,
 ``tables/`` (run 0 of each configuration), ``steps_per_trial.png``, ``policy_agent0.png``, and
 seed2's per-trial report of run 0 on the terminal.
@@ -29,6 +29,7 @@ from fleet.core.driver import DriveLimits
 from fleet.core.learner import LearnerConfig, LegStats, Merge
 from fleet.core.maze import Maze, load_maze, render_maze, shortest_path_length
 from fleet.core.sim import run_fleet
+from fleet.core.traffic import TRAFFIC_CHOICES, TrafficMode, resolve_traffic
 from fleet.options import UsageError
 from fleet.results import (
     leg_rows,
@@ -47,9 +48,11 @@ class Configuration:
     agents: int
     loss: float
     config: LearnerConfig
+    traffic: TrafficMode = "none"
 
     def params(self) -> dict[str, Any]:
-        return {"agents": self.agents, "loss": self.loss, **self.config.to_dict()}
+        return {"agents": self.agents, "loss": self.loss, **self.config.to_dict(),
+                "traffic": self.traffic}
 
 
 @dataclass(frozen=True)
@@ -68,6 +71,9 @@ class ExperimentOptions:
     """Drop probability per message on the cooperation channel; a comma list sweeps it."""
     seed: int = 0
     """Seed of every run's generators (run r of a configuration uses (seed, r))."""
+    traffic: str = "auto"
+    """Corridor reservations (DESIGN §6): none (the papers' rule), reservations, or auto:
+    reservations with the default preset, none with paper and v1; a comma list sweeps it."""
     max_decisions_per_leg: int = DriveLimits.max_decisions_per_leg
     """Per-leg budget; legs that exceed it are reported unfinished."""
     jobs: int | None = None
@@ -101,7 +107,7 @@ def _task(args: tuple[str, Configuration, int, int, int, int, bool]) -> dict[str
     maze_path, conf, legs, seed, run, budget, keep_tables = args
     maze = load_maze(maze_path)
     result = run_fleet(maze, conf.agents, conf.config, legs, seed=seed, run=run, loss=conf.loss,
-                       limits=DriveLimits(max_decisions_per_leg=budget))
+                       limits=DriveLimits(max_decisions_per_leg=budget), traffic=conf.traffic)
     rows: list[dict[str, Any]] = []
     for k, agent_legs in enumerate(result.legs):
         start = maze.starts[k]
@@ -319,14 +325,20 @@ def spec_from_args(argv: Sequence[str]) -> ExperimentSpec:
     for mg in merges:
         if mg not in get_args(Merge):
             raise UsageError(f"argument --merge: expected mirrored or literal, got {mg!r}")
-    axes = {"agents": agents, "loss": losses, "planning": plannings, "merge": merges}
+    traffics = _list(o.traffic, str, "traffic")
+    if not traffics or any(t not in TRAFFIC_CHOICES for t in traffics):
+        raise UsageError(f"argument --traffic: expected a comma list of "
+                         f"{', '.join(TRAFFIC_CHOICES)}, got {o.traffic!r}")
+    axes = {"agents": agents, "loss": losses, "planning": plannings, "merge": merges,
+            "traffic": traffics}
     swept = [k for k, v in axes.items() if len(v) > 1]
     confs = []
-    for n, loss, planning, merge in itertools.product(*axes.values()):
+    for n, loss, planning, merge, traffic in itertools.product(*axes.values()):
         cfg = cliutil.learner_from(a.preset, {**changes, "planning": planning, "merge": merge})
-        values_ = {"agents": n, "loss": loss, "planning": planning, "merge": merge}
+        values_ = {"agents": n, "loss": loss, "planning": planning, "merge": merge,
+                   "traffic": traffic}
         label = ",".join(f"{k}={values_[k]}" for k in (swept or ["agents"]))
-        confs.append(Configuration(label, n, loss, cfg))
+        confs.append(Configuration(label, n, loss, cfg, resolve_traffic(traffic, a.preset)))
     progress = "none" if a.quiet else "json" if a.json else "bar"
     if o.trials < 1 or o.runs < 1 or o.max_decisions_per_leg < 1 or (o.jobs or 1) < 1:
         raise UsageError("--trials, --runs, --max-decisions and --jobs must be at least 1")

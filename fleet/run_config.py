@@ -14,6 +14,7 @@ from central.main import CentralConfig
 from fleet.agent.config import AgentConfig
 from fleet.core.driver import DriveLimits
 from fleet.core.learner import PRESETS, LearnerConfig, Preset
+from fleet.core.traffic import TrafficChoice
 from fleet.wire import messages as m
 from fleet.wire.session import (
     LossSpec,
@@ -57,6 +58,9 @@ class RunConfig:
     """How received policy values are merged (default: the preset's)."""
     share_free: bool | None = None
     """Record a received transition's cells as FREE (default: the preset's)."""
+    traffic: TrafficChoice = CentralConfig.traffic
+    """Central's corridor reservations (DESIGN §6): none (the papers' rule), reservations, or
+    auto: reservations with the default preset, none with paper and v1."""
     zenoh_config: Path | None = None
     """A zenoh JSON5 file every process merges (credentials, TLS, access control)."""
     router: str | None = None

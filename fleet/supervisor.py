@@ -132,6 +132,7 @@ class FleetPlan:
         physical = c.executor == "physical"
         return CentralConfig(
             maze=None if physical else c.maze, net=self.net("central"), preset=c.preset,
+            traffic=c.traffic,
             agents=c.agents, journal=self.path("central.journal"), grace_s=c.grace_s,
             journal_sync=c.journal_sync,
             executor=c.executor, status_file=self.path("central.json"), link=c.link,

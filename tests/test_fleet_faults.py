@@ -105,7 +105,7 @@ def test_kill_agent_others_finish_resume_continues(
 
 def test_central_restart_agents_pause_and_resume(
         make_fleet: Callable[..., runner.Fleet]) -> None:
-    fleet = make_fleet(agents=2, trials=2, seed=6)
+    fleet = make_fleet(agents=2, trials=10, seed=6)  # long enough to outlive the restart
     fleet.start()
     wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
                            for k in (0, 1)), 60, "both agents to make progress")
@@ -248,7 +248,7 @@ def test_runner_restarts_dead_children_from_another_directory(tmp_path: Path) ->
     """Issue 11, stalls 2 and 3: run from another directory with relative paths; kill -9 central,
     then an agent: the runner sees each within 2 s, restarts central from its journal and the
     agent from its checkpoint, says so, and the run finishes, every step executed once."""
-    proc = _runner(tmp_path, "--agents", "2", "--trials", "6", "--seed", "3",
+    proc = _runner(tmp_path, "--agents", "2", "--trials", "20", "--seed", "3",
                    "--checkpoint-every", "20")
     try:
         _progress(proc, lambda r: r["steps"] > 40)

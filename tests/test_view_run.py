@@ -79,12 +79,13 @@ def stop(proc: subprocess.Popen[bytes]) -> str:
 
 
 def test_run_serves_a_live_view_that_updates(tmp_path):
-    # 8 legs: about 5 s of steps here, so the view (a snapshot every 0.5 s) is seen changing
-    # several times even when a busy machine starves this poller.
+    # 60 legs: several seconds of steps here (the default learner needs about 25 steps a leg
+    # once converged), so the view (a snapshot every 0.5 s) is seen changing several times even
+    # when a busy machine starves this poller.
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "fleet.cli", "run", "--maze", str(ROOT / "mazes/two_robot.maze"),
-         "--agents", "2", "--trials", "8", "--out", str(tmp_path / "out"),
+         "--agents", "2", "--trials", "60", "--out", str(tmp_path / "out"),
          "--view", f"127.0.0.1:{port}", "--fleet", f"v{port}"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     seen: list[int] = []

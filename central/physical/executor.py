@@ -11,7 +11,9 @@ robot by color. Then it executes step requests the way seed1's central computer 
 - the remaining requests of a round (everything submitted since the last :meth:`advance`) are
   arbitrated with :func:`fleet.core.arbitration.arbitrate` against the robots' measured cells and
   the moves still in flight (their target cells are reserved, and the cell being left stays
-  occupied until arrival: ``allow_follow=False``, for physical safety) (DESIGN §6);
+  occupied until arrival: ``allow_follow=False``, for physical safety) (DESIGN §6), with the
+  corridor reservations of :mod:`fleet.core.traffic` over the cells vision does not call
+  obstacles when ``traffic="reservations"``;
 - a granted move drives the robot to the target cell's center with on/off position + PID heading
   control over the radio link (seed1 §3.4); it completes when the controller reports arrival
   inside its stop radius, and the cell reported is the one the camera measures;
@@ -58,6 +60,7 @@ from fleet.core.geometry import GridFrame
 from fleet.core.grid import Cell, Outcome, step_cell
 from fleet.core.learner import BlockReason
 from fleet.core.robot import WHEEL_RADIUS_M
+from fleet.core.traffic import DEFAULT_PATIENCE, Traffic, TrafficMode, check_traffic
 
 LINKS = ("radio", "ideal")
 
@@ -113,7 +116,9 @@ class PhysicalExecutor:
     (``None``: seed1's rule, every robot in a conflict yields). ``link`` is ``radio`` (the
     1200 bit/s round robin of seed1 §3.4) or ``ideal``. The world is used as the camera (frames,
     fiducials, lens) and the wheel sink; the executor reads neither its maze nor its ground truth
-    (ground truth only feeds the ``min_distance_m`` statistic).
+    (ground truth only feeds the ``min_distance_m`` statistic). ``traffic="reservations"`` adds
+    the corridor reservations (DESIGN §6) over the floor cell vision found (``traffic_patience``:
+    the refusals after which a waiting robot closes a corridor's other end).
     """
 
     def __init__(self, source: WorldPort, n_robots: int, cell_size_m: float, *,
@@ -124,7 +129,8 @@ class PhysicalExecutor:
                  guard_margin_m: float | None = 0.04, lost_limit_frames: int = 5,
                  move_timeout_s: float = 30.0, vision: CellVisionConfig | None = None,
                  seed: int = 0, on_track: Callable[[float, TrackResult], None] | None = None,
-                 lifted: Collection[int] = ()) -> None:
+                 lifted: Collection[int] = (), traffic: TrafficMode = "none",
+                 traffic_patience: int = DEFAULT_PATIENCE) -> None:
         if link not in LINKS:
             raise ValueError(f"link must be one of {LINKS}, got {link!r}")
         if n_robots != source.n_robots:
@@ -135,6 +141,7 @@ class PhysicalExecutor:
             raise ValueError(f"lost_limit_frames must be >= 1, got {lost_limit_frames}")
         if not move_timeout_s > 0.0:
             raise ValueError(f"move_timeout_s must be positive, got {move_timeout_s}")
+        check_traffic(traffic)
         rows, cols = grid_shape if grid_shape is not None else source.grid_shape
         self.frame = GridFrame(rows, cols, cell_size_m)
         self.n = n_robots
@@ -179,6 +186,10 @@ class PhysicalExecutor:
             raise RuntimeError(f"robots {missing} not found in the first camera frame")
         self.vision: CellVisionResult = classify_cells(image, self.loop.calibration, self.frame,
                                                        vision)
+        #: The corridor reservations over the floor vision sees (None: none, the papers' rule).
+        self.traffic: Traffic | None = (Traffic(self._floor(), traffic_patience)
+                                        if traffic == "reservations" else None)
+        self._traffic_vision = self.vision
         self._cell: list[Cell] = [self._measured_cell(k) for k in range(self.n)]
         self._starts = dict(enumerate(self._cell))
         for k, c in enumerate(self._cell):
@@ -234,6 +245,10 @@ class PhysicalExecutor:
     def goal(self) -> Cell | None:
         """The goal cell found by cell vision."""
         return self.vision.goal
+
+    def _floor(self) -> np.ndarray:
+        """The cells vision does not call obstacles, ``bool[row, col]``."""
+        return np.asarray(self.vision.classes) != CellClass.OBSTACLE
 
     def _measured_cell(self, k: int) -> Cell:
         x, y = float(self.loop.poses[k, 0]), float(self.loop.poses[k, 1])
@@ -371,8 +386,11 @@ class PhysicalExecutor:
                 continue
             requests.append(Request(agent, here, target))
             actions[agent] = (action, seq)
+        if self.traffic is not None and self._traffic_vision is not self.vision:
+            self.traffic.set_free(self._floor())  # the cells were classified again
+            self._traffic_vision = self.vision
         verdicts = arbitrate(requests, positions, rank=self.rank, in_flight=in_flight,
-                             allow_follow=False) if requests else {}
+                             allow_follow=False, traffic=self.traffic) if requests else {}
         t = self.world.sim_time_s
         for r in requests:
             v = verdicts[r.agent]

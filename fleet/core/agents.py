@@ -87,6 +87,8 @@ class AgentBase:
         self.escape_last = -1
         self.conflicts = 0
         self.escape_pending = False
+        #: The action that last hit an obstacle the model holds free (-1: none), see observe.
+        self.bumped = -1
         self.first_goal_snapshot: dict[str, np.ndarray] | None = None
 
     # -- geometry -------------------------------------------------------------------------------
@@ -263,6 +265,11 @@ class AgentBase:
                 self.escape_blocked = action
             if y >= 0 and self._mark_occupied(y):
                 out.append(Discovery(self.cell_of(y), DiscoveryKind.OBSTACLE))
+            elif y >= 0 and self.model[y] == _FREE:
+                # The world says obstacle where the model knows a free cell (a robot that is not
+                # where it believes, a sensor's mistake): the model keeps what it knows, and the
+                # next decision avoids this action, so a greedy robot does not repeat it.
+                self.bumped = action
             return out
         if outcome == _BLOCKED:
             if escaping:
@@ -284,6 +291,7 @@ class AgentBase:
         self._mark_free(y)
         if is_goal and self._set_goal(y):
             out.append(Discovery(self.cell_of(y), DiscoveryKind.GOAL))
+        self.bumped = -1
         self.leg.steps += 1
         self.leg.visits[y] += 1
         if escaping:
@@ -340,7 +348,7 @@ class AgentBase:
     _STATE_ARRAYS: tuple[str, ...] = ("model", "free_cells", "slot")
     _STATE_SCALARS: tuple[str, ...] = ("goal", "start", "n_free", "pos", "direction", "legs_done",
                                        "escape_left", "escape_blocked", "escape_last",
-                                       "conflicts")
+                                       "conflicts", "bumped")
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this agent is (tables, model, rng)."""
@@ -472,6 +480,12 @@ class DynaAgent(AgentBase):
 
     def _policy_action(self) -> int:
         x = self.pos
+        if self._greedy and self.bumped >= 0:
+            # After a contradicted step: any other executable action, uniformly.
+            acts = [a for a in self.executable() if a != self.bumped]
+            self.bumped = -1
+            u = self.rng.random()
+            return acts[int(u * len(acts)) % len(acts)] if acts else -1
         if self._greedy:
             c = self.config
             return int(kernels.greedy_choice(self.E[self.direction], self.w[x], self.nbr[x],
@@ -676,6 +690,7 @@ def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:
         return state
     state = dict(state)
     state["prio"] = np.zeros(state["model"].shape[0])
+    state.setdefault("bumped", -1)
     w = state.pop("w", None)
     if isinstance(w, np.ndarray) and "W" not in state:
         W = np.zeros((2, *w.shape), dtype=w.dtype)

@@ -8,7 +8,11 @@ the target cell blocks too (the onboard sensor would see it).
 With a priority order (``rank``, lower first), the conflict has a winner who need not make way:
 for the same target the best-ranked robot keeps its request, in a swap both are blocked but only
 the lower-ranked one must yield. Without ranks (the paper's rule) every robot in a conflict is
-blocked and must yield. Pure code: used by the in-process simulator and by central alike.
+blocked and must yield. With corridor reservations (:class:`fleet.core.traffic.Traffic`) an
+entry into a one-cell corridor against the traffic inside it is refused first (``RESERVED``),
+and in a swap at a corridor's entrance the robot leaving the corridor has the way: the one
+entering must yield (``SWAP``), the one leaving waits for it (``RESERVED``). Pure code: used by
+the in-process simulator and by central alike.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass
 
 from fleet.core.grid import Cell
 from fleet.core.learner import BlockReason
+from fleet.core.traffic import Traffic
 
 
 @dataclass(frozen=True)
@@ -42,12 +47,14 @@ def _outranks(rank: Mapping[int, int] | None, a: int, b: int) -> bool:
 def arbitrate(requests: Sequence[Request], positions: Mapping[int, Cell],
               rank: Mapping[int, int] | None = None,
               in_flight: Mapping[int, Cell] | None = None,
-              allow_follow: bool = True) -> dict[int, Verdict]:
+              allow_follow: bool = True, traffic: Traffic | None = None) -> dict[int, Verdict]:
     """Decide every request of one round.
 
     ``positions`` holds every robot on the floor (requesting or not); ``in_flight`` maps a robot
     to the cell it is still moving into (reserved). With ``allow_follow`` a robot may enter a cell
-    that its occupant leaves in the same round (a chain); cycles are never granted.
+    that its occupant leaves in the same round (a chain); cycles are never granted. With
+    ``traffic`` the corridor reservations are checked first and updated from the verdicts (the
+    robots on the floor are ``positions``, a moving one counted in the cell it moves into).
     """
     in_flight = in_flight or {}
     verdicts: dict[int, Verdict] = {}
@@ -65,13 +72,31 @@ def arbitrate(requests: Sequence[Request], positions: Mapping[int, Cell],
     def block(agent: int, reason: BlockReason, must_yield: bool = True) -> None:
         verdicts[agent] = Verdict(agent, False, reason, must_yield)
 
+    if traffic is not None:
+        # Entries into a corridor against its traffic: refused before anything else.
+        traffic.sync({a: in_flight.get(a, c) for a, c in positions.items()})
+        for agent in traffic.refusals(requests, positions):
+            if agent in traffic.make_way:
+                # It waits to enter while standing in the way out of a robot inside (asked in
+                # an earlier round, so not a swap of this one): it makes way.
+                block(agent, BlockReason.SWAP, must_yield=True)
+            else:
+                block(agent, BlockReason.RESERVED, must_yield=False)
+        traffic.make_way -= by_agent.keys()
     # Swaps: face to face, each asking for the other's cell.
     for r in requests:
         other = at_cell.get(r.target)
-        if other is None or other == r.agent or other not in by_agent:
+        if (r.agent in verdicts or other is None or other == r.agent
+                or other not in by_agent):
             continue
         if by_agent[other].target == r.cell:
-            block(r.agent, BlockReason.SWAP, must_yield=not _outranks(rank, r.agent, other))
+            leaving = None if traffic is None else _leaving(traffic, r)
+            if leaving is None:  # no corridor entrance between them: the ranks decide
+                block(r.agent, BlockReason.SWAP, must_yield=not _outranks(rank, r.agent, other))
+            elif leaving:  # the way out is being cleared: it waits, no conflict of its own
+                block(r.agent, BlockReason.RESERVED, must_yield=False)
+            else:  # it stands in the way out of the corridor: it makes way
+                block(r.agent, BlockReason.SWAP, must_yield=True)
     # Same target: without ranks all are blocked; with ranks the best-ranked one goes on.
     groups: dict[Cell, list[int]] = {}
     for r in requests:
@@ -114,6 +139,25 @@ def arbitrate(requests: Sequence[Request], positions: Mapping[int, Cell],
             verdicts[r.agent] = Verdict(r.agent, True)
         else:
             occupant = at_cell.get(r.target, r.agent)
+            if traffic is not None and occupant != r.agent and _leaving(traffic, r):
+                # A robot on the way out of a corridor: it has the way; the one standing in
+                # it is told to make way at its next request, and this one waits.
+                traffic.make_way.add(occupant)
+                block(r.agent, BlockReason.RESERVED, must_yield=False)
+                continue
             block(r.agent, BlockReason.ROBOT_AHEAD,
                   must_yield=not _outranks(rank, r.agent, occupant))
+    if traffic is not None:
+        traffic.record(requests, verdicts)
     return verdicts
+
+
+def _leaving(traffic: Traffic, r: Request) -> bool | None:
+    """In a swap at a corridor's entrance: True when ``r`` leaves the corridor (it has the way),
+    False when it enters it (it makes way), None when the swap is not at an entrance."""
+    here, there = traffic.segment_of(r.cell), traffic.segment_of(r.target)
+    if here is not None and there is None:
+        return True
+    if here is None and there is not None:
+        return False
+    return None

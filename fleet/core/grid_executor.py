@@ -4,8 +4,9 @@ No physics and no camera: a step into a black cell or off the grid is answered `
 (the onboard sensor sees it before moving); the other steps submitted since the last
 :meth:`GridExecutor.advance` are settled together as one round by
 :func:`fleet.core.arbitration.arbitrate` against the robots on the floor (``MOVED`` into the
-target, or ``BLOCKED`` with the reason). Used by the in-process fleet simulator and by central's
-``--executor grid``. Pure code.
+target, or ``BLOCKED`` with the reason), with the corridor reservations of
+:mod:`fleet.core.traffic` when ``traffic="reservations"``. Used by the in-process fleet simulator
+and by central's ``--executor grid``. Pure code.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from fleet.core.arbitration import Request, arbitrate
 from fleet.core.driver import StepResult
 from fleet.core.grid import Cell, Outcome, step_cell
 from fleet.core.maze import Maze
+from fleet.core.traffic import DEFAULT_PATIENCE, Traffic, TrafficMode, check_traffic
 
 
 class GridExecutor:
@@ -26,10 +28,14 @@ class GridExecutor:
     beginning (the in-process simulator) or only once :meth:`place`\\ d (central, where a robot
     counts from the moment its agent joins). With ``return_home`` a robot that enters the goal
     is put back on its start, as seed2 did between trials (learning without the way back).
+    ``traffic="reservations"`` adds the corridor reservations over the maze's free cells (DESIGN
+    §6; ``traffic_patience``: the refusals after which a waiting robot closes the other end).
     """
 
     def __init__(self, maze: Maze, n_robots: int, rank: Mapping[int, int] | None = None,
-                 placed: bool = True, return_home: bool = False) -> None:
+                 placed: bool = True, return_home: bool = False,
+                 traffic: TrafficMode = "none",
+                 traffic_patience: int = DEFAULT_PATIENCE) -> None:
         if not 1 <= n_robots <= len(maze.starts):
             raise ValueError(f"maze {maze.name} has {len(maze.starts)} starts, not {n_robots}")
         self.maze = maze
@@ -40,6 +46,10 @@ class GridExecutor:
         #: Where every robot on the floor stands.
         self.cells: dict[int, Cell] = dict(self.starts) if placed else {}
         self._pending: list[tuple[int, int, int]] = []
+        #: The corridor reservations (None: none, the papers' rule).
+        self.traffic: Traffic | None = (
+            Traffic(~maze.obstacles, traffic_patience)
+            if check_traffic(traffic) == "reservations" else None)
 
     #: Every step is answered in ``advance(0.0)``, cheaply: central answers inside the query.
     synchronous = True
@@ -112,7 +122,8 @@ class GridExecutor:
             targets[agent] = target
             if not self.maze.is_obstacle(target):
                 requests.append(Request(agent, self.cells[agent], target))
-        verdicts = arbitrate(requests, self.cells, rank=self.rank) if requests else {}
+        verdicts = (arbitrate(requests, self.cells, rank=self.rank, traffic=self.traffic)
+                    if requests else {})
         out: list[StepResult] = []
         for agent, _, seq in pending:
             here = self.cells[agent]

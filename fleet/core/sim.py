@@ -9,7 +9,8 @@ makes its hypothetical steps. No processes, no network, no clock: sweeps run fas
 seed gives the same run. The distributed fleet runs the same agents through the same driver.
 
 An agent that has finished its legs is taken off the floor (lifted away, as a person would), so it
-never blocks the others.
+never blocks the others. ``traffic="reservations"`` turns on the grid's corridor reservations
+(:mod:`fleet.core.traffic`, DESIGN §6); the default, ``none``, is the papers' rule.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from fleet.core.driver import DriveLimits, drive
 from fleet.core.grid_executor import GridExecutor
 from fleet.core.learner import Discovery, LearnerConfig, LegStats, Message, PolicyValue, agent_rng
 from fleet.core.maze import Maze, MazeError
+from fleet.core.traffic import TrafficMode
 
 
 @dataclass
@@ -100,7 +102,8 @@ class BroadcastNetwork:
 
 def run_fleet(maze: Maze, n_agents: int, config: LearnerConfig, legs: int, seed: int,
               run: int = 0, loss: float = 0.0, limits: DriveLimits | None = None,
-              on_round: Callable[[int, Sequence[Agent]], None] | None = None) -> FleetRun:
+              on_round: Callable[[int, Sequence[Agent]], None] | None = None,
+              traffic: TrafficMode = "none") -> FleetRun:
     """Run ``n_agents`` agents until each has done ``legs`` legs (or exhausted the leg budget)."""
     if n_agents < 1:
         raise ValueError(f"agents must be at least 1, got {n_agents}")
@@ -114,7 +117,7 @@ def run_fleet(maze: Maze, n_agents: int, config: LearnerConfig, legs: int, seed:
     ]
     channel = LossyChannel(loss, channel_rng(seed, run))
     rank = None if config.escape == "paper" else {k: k for k in range(n_agents)}
-    grid = GridExecutor(maze, n_agents, rank, return_home=not config.symmetric)
+    grid = GridExecutor(maze, n_agents, rank, return_home=not config.symmetric, traffic=traffic)
     result = drive(agents, grid, legs, network=BroadcastNetwork(agents, channel), limits=limits,
                    on_round=on_round)
     return FleetRun(agents, result.legs, result.unfinished, result.rounds,

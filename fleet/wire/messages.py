@@ -123,7 +123,7 @@ class StepReply(FleetMessage):
     outcome: int = field(metadata=spec(Int(0, 2)))
     cell: tuple[int, int] = field(metadata=spec(Cell()))
     is_goal: bool = field(metadata=spec(Bool()))
-    reason: int = field(metadata=spec(Int(0, 2)))
+    reason: int = field(metadata=spec(Int(0, 3)))  # BlockReason: 3 is RESERVED (DESIGN §6)
     must_yield: bool = field(metadata=spec(Bool()))
     status: str = field(default="ok", metadata=spec(OneOf(STEP_STATUSES)))
     last_seq: int = field(default=0, metadata=spec(_SEQ))

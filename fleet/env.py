@@ -66,6 +66,7 @@ from fleet.core.driver import StepExecutor, StepResult
 from fleet.core.grid import Cell, Outcome, step_cell
 from fleet.core.grid_executor import GridExecutor
 from fleet.core.maze import Maze, load_maze, parse_maze
+from fleet.core.traffic import TrafficMode, check_traffic
 
 ACTIONS = ("LEFT", "RIGHT", "UP", "DOWN")
 EXECUTORS = ("grid", "physical", "zenoh")
@@ -120,12 +121,13 @@ class _Backend:
 
 
 class _GridBackend(_Backend):
-    def __init__(self, maze: Maze, n: int, rank: Mapping[int, int] | None) -> None:
-        self.maze, self.n, self.rank = maze, n, rank
+    def __init__(self, maze: Maze, n: int, rank: Mapping[int, int] | None,
+                 traffic: TrafficMode = "none") -> None:
+        self.maze, self.n, self.rank, self.traffic = maze, n, rank, traffic
         self.shape = maze.shape
 
     def reset(self, seed: int | None) -> None:
-        self.executor = GridExecutor(self.maze, self.n, self.rank)
+        self.executor = GridExecutor(self.maze, self.n, self.rank, traffic=self.traffic)
         self.starts = {k: self.maze.starts[k] for k in range(self.n)}
         self.cells = dict(self.starts)
         self.last_seq = dict.fromkeys(range(self.n), 0)
@@ -135,8 +137,8 @@ class _PhysicalBackend(_Backend):
     """An in-process pybullet world seen through central's camera pipeline."""
 
     def __init__(self, maze: Maze, n: int, rank: Mapping[int, int] | None,
-                 options: dict[str, Any]) -> None:
-        self.maze, self.n, self.rank = maze, n, rank
+                 options: dict[str, Any], traffic: TrafficMode = "none") -> None:
+        self.maze, self.n, self.rank, self.traffic = maze, n, rank, traffic
         self.shape = maze.shape
         self.image = tuple(options.pop("image", (240, 180)))
         self.camera_hz = float(options.pop("camera_hz", 10.0))
@@ -164,7 +166,8 @@ class _PhysicalBackend(_Backend):
                                                         WHEEL_RADIUS_M))
         ex = PhysicalExecutor(self.world, self.n, self.cell_size_m, rank=self.rank,
                               link=self.link, camera_rate_hz=self.camera_hz,
-                              controller=drive_config(cruise, period, WHEEL_RADIUS_M))
+                              controller=drive_config(cruise, period, WHEEL_RADIUS_M),
+                              traffic=self.traffic)
         self.executor = ex
         self.starts = ex.starts
         self.cells = dict(self.starts)
@@ -358,7 +361,8 @@ class MazeParallelEnv(ParallelEnv):
     def __init__(self, maze: Maze | str | Path | None = None, agents: int = 1,
                  executor: str = "grid", seed: int | None = None, max_steps: int = 1000,
                  legs: int = 1, world_model: bool = False, ranked: bool = True,
-                 render_mode: str | None = None, **options: Any) -> None:
+                 render_mode: str | None = None, traffic: str = "none",
+                 **options: Any) -> None:
         if executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {executor!r}")
         self.maze = _maze_of(maze)
@@ -370,6 +374,10 @@ class MazeParallelEnv(ParallelEnv):
             raise ValueError(f"max_steps must be at least 1, got {max_steps}")
         if legs < 1:
             raise ValueError(f"legs must be at least 1, got {legs}")
+        mode = check_traffic(traffic)
+        if executor == "zenoh" and mode != "none":
+            raise ValueError("traffic is central's (dynafleet central --traffic), not the "
+                             "zenoh executor's")
         if render_mode not in (None, "ansi"):
             raise ValueError(f"render_mode must be None or 'ansi', got {render_mode!r}")
         self.n = int(agents)
@@ -383,9 +391,9 @@ class MazeParallelEnv(ParallelEnv):
         opts = dict(options)
         backend: _Backend
         if executor == "grid":
-            backend = _GridBackend(self.maze, self.n, rank)
+            backend = _GridBackend(self.maze, self.n, rank, mode)
         elif executor == "physical":
-            backend = _PhysicalBackend(self.maze, self.n, rank, opts)
+            backend = _PhysicalBackend(self.maze, self.n, rank, opts, mode)
         else:
             backend = _ZenohBackend(self.maze, path, self.n, opts)
         if opts:
@@ -575,9 +583,10 @@ def parallel_env(maze: Maze | str | Path | None = None, agents: int = 1, executo
 
     ``options``: ``legs`` (1), ``world_model`` (False), ``ranked`` (True: arbitration ranks by
     agent id, the default preset's retreat rule; False: the paper's, every robot in a conflict
-    yields), ``render_mode`` (``ansi``); physical: ``image`` ``(W, H)``, ``camera_hz``, ``link``
-    (``ideal``/``radio``), ``cruise``; zenoh: ``connect``, ``fleet``, ``central``
-    (``grid``/``physical``), ``step_timeout_s``, ``preset``.
+    yields), ``render_mode`` (``ansi``), ``traffic`` (``none``; ``reservations``: central's
+    corridor reservations, DESIGN §6; grid and physical); physical: ``image`` ``(W, H)``,
+    ``camera_hz``, ``link`` (``ideal``/``radio``), ``cruise``; zenoh: ``connect``, ``fleet``,
+    ``central`` (``grid``/``physical``), ``step_timeout_s``, ``preset``.
     """
     return MazeParallelEnv(maze, agents, executor, seed, max_steps, **options)
 

@@ -86,6 +86,25 @@ def test_conflicts_are_arbitrated_and_waits_allowed() -> None:
     assert trunc["robot_0"] and not term["robot_0"] and env.agents == []
 
 
+def test_traffic_reservations_in_the_env() -> None:
+    # A room (junctions) and a one-cell corridor to the goal; robot 1 inside it, coming back.
+    maze = "0..####\n...1...\n...###G\n"
+    env = parallel_env(maze, agents=2, max_steps=5, traffic="reservations")
+    env.reset()
+    env.backend.executor.place(1, (1, 4))  # type: ignore[attr-defined]
+    env.backend.cells[1] = (1, 4)  # type: ignore[attr-defined]
+    _, _, _, _, info = env.step({"robot_1": 0})  # robot 1 moves toward the room
+    assert info["robot_1"]["outcome"] == "moved"
+    # Robot 0 tries to enter the corridor robot 1 is leaving: refused, reserved.
+    env.backend.executor.place(0, (1, 2))  # type: ignore[attr-defined]
+    env.backend.cells[0] = (1, 2)  # type: ignore[attr-defined]
+    _, _, _, _, info = env.step({"robot_0": 1})
+    assert info["robot_0"]["outcome"] == "blocked"
+    assert info["robot_0"]["reason"] == int(BlockReason.RESERVED)
+    with pytest.raises(ValueError, match="traffic"):
+        parallel_env(maze, agents=2, traffic="sometimes")
+
+
 def _dyna_through_env(maze: Path | str, legs: int, seed: int, planning: int,
                       **options: Any) -> list[int]:
     """dynafleet's Dyna-AC, driven by hand through MazeEnv: steps per leg."""

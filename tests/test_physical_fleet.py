@@ -317,3 +317,30 @@ def test_four_agents_finish_and_never_touch(tmp_path: Path) -> None:
     c = central["counters"]
     assert c["lost_reports"] == 0 and c["move_timeouts"] == 0
     assert c["min_distance_mm"] > 1000 * ROBOT_DIAMETER_M, c
+
+
+def test_runner_restarts_a_killed_world_from_its_floor(tmp_path: Path) -> None:
+    """kill -9 of the world process in ``dynafleet run --executor physical``: the runner sees it,
+    restarts it from its floor (OUT/floor.json: the robots where they stood), central drives on
+    and the agent finishes its legs, every step executed once."""
+    import signal
+
+    cfg = _config(tmp_path, MAZES / "seed2_fig2.maze", 1, seed=0, trials=3)
+    fleet = runner.Fleet(cfg)
+    fleet.supervising = True
+    poses = _Poses()
+    try:
+        _start_watched(fleet, poses)
+        assert fleet.world is not None
+        first = fleet.world
+        first.send_signal(signal.SIGKILL)
+        first.wait(10)
+        codes = fleet.wait_agents(200.0)
+        assert fleet.world is not first and fleet.world.poll() is None
+        assert codes == {0: 0}, fleet.failure
+    finally:
+        fleet.close()
+    assert "world: the floor as it was" in (tmp_path / "out" / "world.log").read_text()
+    central, results = _results(tmp_path, 1)
+    _check_exactly_once(central, results)
+    assert results[0]["finished"] and len(results[0]["legs"]) == 3

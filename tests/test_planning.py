@@ -213,3 +213,17 @@ def test_old_checkpoint_state_is_upgraded():
     qs = {k: v for k, v in q.state_dict().items() if k != "prio"}
     q.load_state_dict(qs)
     assert not q.prio.any()
+
+
+def test_a_robot_refused_reserved_again_and_again_steps_aside():
+    from fleet.core.agents import RESERVED_PATIENCE
+    from fleet.core.learner import BlockReason
+
+    ag = make(shape=(3, 3), start=(1, 1))
+    for k in range(RESERVED_PATIENCE - 1):
+        ag.observe(Action.RIGHT, Outcome.BLOCKED, reason=BlockReason.RESERVED, must_yield=False)
+        assert not ag.escaping, k  # waits at the corridor's mouth
+    ag.observe(Action.RIGHT, Outcome.BLOCKED, reason=BlockReason.RESERVED, must_yield=False)
+    assert ag.escaping and ag.escape_blocked == Action.RIGHT  # then makes way
+    assert ag.leg.robot_blocks == RESERVED_PATIENCE and ag.leg.deadlocks == 0
+    assert ag.reserved_run == 0

@@ -50,6 +50,8 @@ _OPP_ARR = np.asarray(OPPOSITE, dtype=np.int64)
 SPREAD_MEMORY = 6
 SPREAD_PENALTY = 0.5
 SPREAD_RADIUS = 4.0
+#: RESERVED answers in a row after which a robot stops waiting and steps aside (DESIGN §6).
+RESERVED_PATIENCE = 16
 
 
 class AgentBase:
@@ -89,6 +91,8 @@ class AgentBase:
         self.escape_pending = False
         #: The action that last hit an obstacle the model holds free (-1: none), see observe.
         self.bumped = -1
+        #: RESERVED answers in a row (see _on_blocked).
+        self.reserved_run = 0
         self.first_goal_snapshot: dict[str, np.ndarray] | None = None
 
     # -- geometry -------------------------------------------------------------------------------
@@ -197,9 +201,15 @@ class AgentBase:
 
     def _on_blocked(self, action: int, reason: BlockReason, must_yield: bool) -> None:
         if reason == BlockReason.RESERVED:
-            # Traffic ahead (DESIGN §6): wait at the corridor's entrance, no conflict, no escape.
-            self.leg.robot_blocks += 1
-            return
+            # Traffic ahead (DESIGN §6): wait, no conflict, no escape; but not for ever: after
+            # RESERVED_PATIENCE refusals in a row (robots waiting on each other round a
+            # junction) it steps aside like a robot that yields.
+            self.reserved_run += 1
+            if self.reserved_run < RESERVED_PATIENCE or self.config.escape != "retreat":
+                self.leg.robot_blocks += 1
+                return
+            self.reserved_run = 0
+            must_yield = True  # counted below in robot_blocks, then the backoff walk
         if reason in (BlockReason.SAME_TARGET, BlockReason.SWAP):
             self.leg.deadlocks += 1
         else:
@@ -292,6 +302,7 @@ class AgentBase:
         if is_goal and self._set_goal(y):
             out.append(Discovery(self.cell_of(y), DiscoveryKind.GOAL))
         self.bumped = -1
+        self.reserved_run = 0
         self.leg.steps += 1
         self.leg.visits[y] += 1
         if escaping:
@@ -348,7 +359,7 @@ class AgentBase:
     _STATE_ARRAYS: tuple[str, ...] = ("model", "free_cells", "slot")
     _STATE_SCALARS: tuple[str, ...] = ("goal", "start", "n_free", "pos", "direction", "legs_done",
                                        "escape_left", "escape_blocked", "escape_last",
-                                       "conflicts", "bumped")
+                                       "conflicts", "bumped", "reserved_run")
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this agent is (tables, model, rng)."""
@@ -691,6 +702,7 @@ def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:
     state = dict(state)
     state["prio"] = np.zeros(state["model"].shape[0])
     state.setdefault("bumped", -1)
+    state.setdefault("reserved_run", 0)
     w = state.pop("w", None)
     if isinstance(w, np.ndarray) and "W" not in state:
         W = np.zeros((2, *w.shape), dtype=w.dtype)

@@ -75,7 +75,7 @@ def test_step_loss_every_step_executed_once(make_fleet: Callable[..., runner.Fle
 
 def test_kill_agent_others_finish_resume_continues(
         make_fleet: Callable[..., runner.Fleet]) -> None:
-    fleet = make_fleet(agents=2, trials=4, seed=4, checkpoint_every=10, grace_s=0.5)
+    fleet = make_fleet(agents=2, trials=8, seed=4, checkpoint_every=10, grace_s=0.5)
     fleet.start()
     ckpt = fleet.checkpoint_path(1)
     wait_until(lambda: ckpt.exists() and 1 in fleet.progress
@@ -93,7 +93,7 @@ def test_kill_agent_others_finish_resume_continues(
     fleet.start_agent(1, resume=True)
     assert fleet.wait_agents(150, agents=[1]) == {1: 0}
     res = fleet.read_result(1)
-    assert res is not None and res["finished"] and len(res["legs"]) == 4
+    assert res is not None and res["finished"] and len(res["legs"]) == 8
     assert res["counters"]["resumed_from_seq"] == saved["seq"]
     # The legs done before the checkpoint are the checkpoint's, unchanged.
     for old, new in zip(before, res["legs"], strict=False):

@@ -347,7 +347,7 @@ def test_forged_step_replies_on_an_open_router_do_not_stall_the_fleet(tmp_path: 
     asks central again (hello), agrees with it and finishes; every step executed once."""
     import time
 
-    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=2, out=tmp_path / "out", seed=9,
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=6, out=tmp_path / "out", seed=9,
                            progress=False, fleet=f"h{uuid.uuid4().hex[:8]}")
     fleet = runner.Fleet(cfg)
     try:
@@ -395,7 +395,7 @@ def test_damaged_journal_and_checkpoint_do_not_stop_the_fleet(tmp_path: Path) ->
 
     from fleet.wire.journal import read_journal
 
-    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=6, out=tmp_path / "out", seed=5,
+    cfg = runner.RunConfig(maze=MAZE, agents=2, trials=30, out=tmp_path / "out", seed=5,
                            progress=False, checkpoint_every=10,
                            fleet=f"h{uuid.uuid4().hex[:8]}")
     fleet = runner.Fleet(cfg)

@@ -34,7 +34,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "--planner uniform": {"planner": "uniform"},
     "--exploration none": {"exploration": "none"},
     "--execution boltzmann": {"execution": "boltzmann"},
-    "--directions transform": {"directions": "transform"},
+    "--directions separate": {"directions": "separate"},
     "--preset v1 (the previous default)": {"preset": "v1"},
 }
 

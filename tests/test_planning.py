@@ -131,7 +131,7 @@ class TestGreedyAndOptimism:
 
 class TestSeparateDirections:
     def test_return_leg_never_changes_the_outward_policy(self):
-        ag = make(shape=(1, 4), start=(0, 0))
+        ag = make(shape=(1, 4), start=(0, 0), directions="separate")
         for c in (1, 2, 3):
             ag.observe(Action.RIGHT, Outcome.MOVED, (0, c), c == 3)
         assert ag.direction == RETURN and ag.return_ready
@@ -146,7 +146,7 @@ class TestSeparateDirections:
         np.testing.assert_array_equal(ag.W[OUTWARD], out_before)
 
     def test_merge_goes_to_each_direction_in_its_frame(self):
-        ag = make(shape=(1, 3))
+        ag = make(shape=(1, 3), directions="separate")
         ag.return_ready = 1
         ag.receive_value((0, 0), Action.RIGHT, 2.0)
         assert ag.W[OUTWARD][0, Action.RIGHT] == pytest.approx(1.0)

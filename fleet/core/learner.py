@@ -131,7 +131,7 @@ class LearnerConfig:
     execution: Execution = "greedy"
     """``boltzmann``: real steps drawn from the policy (the papers); ``greedy``: the action of
     highest planned value, ties by the policy, then at random (Dyna-Q: epsilon 0)."""
-    directions: Directions = "separate"
+    directions: Directions = "transform"
     """With ``symmetric``: ``transform``, one policy transformed at each end (seed1 §2.2);
     ``separate``: outward and return policies kept apart, the return one started by the transform
     of the outward one at the first goal (DESIGN §4)."""
@@ -172,8 +172,8 @@ class LearnerConfig:
 
 #: ``paper``: the algorithm exactly as the papers write it. ``default``: dynafleet's measured
 #: improvements (README, "What the paper algorithm gets wrong" and "Fewer real steps").
-#: ``v1``: the default before prioritized sweeping, optimistic exploration, greedy execution and
-#: separate directions: the papers' planning with the bounded actor, mirrored merge and retreat.
+#: ``v1``: the default before prioritized sweeping, optimistic exploration and greedy execution:
+#: the papers' planning with the bounded actor, mirrored merge and retreat.
 PRESETS: dict[Preset, LearnerConfig] = {
     "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False,
                            planner="uniform", exploration="none", execution="boltzmann",

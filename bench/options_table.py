@@ -90,11 +90,9 @@ def options_tables(pool: ProcessPoolExecutor, mazes: list[str], n: int, trials: 
         print(f"| option | {cols} | unfinished |")
         print("|---|" + "---|" * trials + "---|")
         for label, changes in VARIANTS.items():
-            t0 = time.perf_counter()
             res = runs(pool, maze, 1, changes, trials, n)
             cells = " | ".join(mean_ci(leg_column(res, k)) for k in range(trials))
             print(f"| {label} | {cells} | {unfinished(res)} |", flush=True)
-            _ = time.perf_counter() - t0
 
 
 def scaling_table(pool: ProcessPoolExecutor, n: int) -> None:

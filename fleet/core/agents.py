@@ -456,9 +456,7 @@ class DynaAgent(AgentBase):
             # Start from the freespace bound gamma**(manhattan - 1): every sweep only lowers it
             # where walls are known, so the greedy robot follows the shortest optimistic path.
             free = self.free_cells[:self.n_free]
-            tr, tc = divmod(target, self.cols)
-            dist = np.abs(free // self.cols - tr) + np.abs(free % self.cols - tc)
-            self.E[d, free] = self.config.gamma ** np.maximum(dist - 1, 0)
+            self.E[d, free] = self.config.gamma ** np.maximum(self._manhattan(target)[free] - 1, 0)
             self.E[d, target] = 0.0
             self.started[d] = 1
         if self._sweep:
@@ -484,10 +482,13 @@ class DynaAgent(AgentBase):
                 return np.ones(self.n_cells)
             near = np.maximum.reduce([self._nearness(t) for t in mates])
             return np.asarray(1.0 - SPREAD_PENALTY * near)
-        tr, tc = divmod(self.target, self.cols)
-        cells = np.arange(self.n_cells)
-        dist = np.abs(cells // self.cols - tr) + np.abs(cells % self.cols - tc)
-        return np.asarray(self.config.gamma ** (dist + extra), dtype=np.float64)
+        return np.asarray(self.config.gamma ** (self._manhattan(self.target) + extra),
+                          dtype=np.float64)
+
+    def _manhattan(self, cell: int) -> np.ndarray:
+        """The Manhattan distance of every cell to ``cell`` (flat indices)."""
+        rows, cols = np.divmod(np.arange(self.n_cells), self.cols)
+        return np.abs(rows - cell // self.cols) + np.abs(cols - cell % self.cols)
 
     def _policy_action(self) -> int:
         x = self.pos
@@ -583,9 +584,7 @@ class DynaAgent(AgentBase):
         if got is None:
             if len(self._near_cache) >= 64:
                 self._near_cache.clear()
-            rows, cols = np.divmod(np.arange(self.n_cells), self.cols)
-            d = np.abs(rows - cell // self.cols) + np.abs(cols - cell % self.cols)
-            got = self._near_cache[cell] = np.exp(-d / SPREAD_RADIUS)
+            got = self._near_cache[cell] = np.exp(-self._manhattan(cell) / SPREAD_RADIUS)
         return got
 
     def _seen_teammate(self, cell: int) -> None:

@@ -201,6 +201,26 @@ def _heap_pop(hp: np.ndarray, hc: np.ndarray, size: int) -> int:
 
 
 @njit(cache=True)
+def _heap_of(prio: np.ndarray, theta: float, budget: int, model: np.ndarray,
+             target: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """A max-heap of the cells queued in ``prio`` (above ``theta``), with room for the pushes of
+    ``budget`` backups. With a ``model`` (non-empty) only known FREE cells other than ``target``
+    are queued; the others are taken off the queue."""
+    n = prio.shape[0]
+    cap = n + 4 * budget + 8
+    hp = np.empty(cap)
+    hc = np.empty(cap, dtype=np.int64)
+    size = 0
+    for c in range(n):
+        if prio[c] > theta:
+            if model.shape[0] == 0 or (model[c] == FREE and c != target):
+                size = _heap_push(hp, hc, size, prio[c], c)
+            else:
+                prio[c] = 0.0
+    return hp, hc, size
+
+
+@njit(cache=True)
 def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
              unknown: np.ndarray, target: int, prio: np.ndarray, alpha: float, gamma: float,
              actor: int, w_max: float, budget: int, theta: float) -> int:
@@ -213,17 +233,7 @@ def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
     the model is deterministic). When ``E[x]`` changed by more than ``theta``, its predecessors
     (known FREE neighbours) are queued with priority ``gamma * change``.
     """
-    n = prio.shape[0]
-    cap = n + 4 * budget + 8
-    hp = np.empty(cap)
-    hc = np.empty(cap, dtype=np.int64)
-    size = 0
-    for c in range(n):
-        if prio[c] > theta:
-            if model[c] == FREE and c != target:
-                size = _heap_push(hp, hc, size, prio[c], c)
-            else:
-                prio[c] = 0.0
+    hp, hc, size = _heap_of(prio, theta, budget, model, target)
     done = 0
     q = np.empty(4)
     while size > 0 and done < budget:
@@ -265,7 +275,7 @@ def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
             pc = nbr[x, a]
             if pc >= 0 and pc != target and model[pc] == FREE and pr > prio[pc]:
                 prio[pc] = pr
-                if size < cap:
+                if size < hp.shape[0]:
                     size = _heap_push(hp, hc, size, pr, pc)
     return done
 
@@ -279,14 +289,7 @@ def sweep_q(Q: np.ndarray, next_cell: np.ndarray, nbr: np.ndarray, opposite: np.
     ``gamma * max Q[y]``, for every observed ``(x, a) -> y``; predecessors of ``x`` (observed
     transitions into it) are queued by ``gamma * change``. Returns the number of backups.
     """
-    n = prio.shape[0]
-    cap = n + 4 * budget + 8
-    hp = np.empty(cap)
-    hc = np.empty(cap, dtype=np.int64)
-    size = 0
-    for c in range(n):
-        if prio[c] > theta:
-            size = _heap_push(hp, hc, size, prio[c], c)
+    hp, hc, size = _heap_of(prio, theta, budget, np.empty(0, dtype=np.int8), -1)
     done = 0
     while size > 0 and done < budget:
         p = hp[0]
@@ -324,7 +327,7 @@ def sweep_q(Q: np.ndarray, next_cell: np.ndarray, nbr: np.ndarray, opposite: np.
             pc = nbr[x, b]
             if pc >= 0 and next_cell[pc, opposite[b]] == x and pr > prio[pc]:
                 prio[pc] = pr
-                if size < cap:
+                if size < hp.shape[0]:
                     size = _heap_push(hp, hc, size, pr, pc)
     return done
 
@@ -334,49 +337,27 @@ def greedy_choice(E: np.ndarray, w_row: np.ndarray, nbr_row: np.ndarray, model: 
                   target: int, gamma: float, unknown: np.ndarray, u: float) -> int:
     """The executable action of highest :func:`entry_value` (NaN counts 0); ties go to the
     higher policy value, then uniformly by ``u``. -1 if none."""
+    v = np.full(4, -math.inf)
     best = -math.inf
     for a in range(4):
         y = nbr_row[a]
-        if y < 0 or model[y] == OCCUPIED:
-            continue
-        v = entry_value(E, model, y, target, gamma, unknown)
-        if math.isnan(v):
-            v = 0.0
-        if v > best:
-            best = v
+        if y >= 0 and model[y] != OCCUPIED:
+            x = entry_value(E, model, y, target, gamma, unknown)
+            v[a] = 0.0 if math.isnan(x) else x
+            best = max(best, v[a])
     if best == -math.inf:
         return -1
     tie = -math.inf
     for a in range(4):
-        y = nbr_row[a]
-        if y < 0 or model[y] == OCCUPIED:
-            continue
-        v = entry_value(E, model, y, target, gamma, unknown)
-        if math.isnan(v):
-            v = 0.0
-        if v >= best - 1e-12 and w_row[a] > tie:
-            tie = w_row[a]
+        if v[a] >= best - 1e-12:
+            tie = max(tie, w_row[a])
     count = 0
     for a in range(4):
-        y = nbr_row[a]
-        if y < 0 or model[y] == OCCUPIED:
-            continue
-        v = entry_value(E, model, y, target, gamma, unknown)
-        if math.isnan(v):
-            v = 0.0
-        if v >= best - 1e-12 and w_row[a] >= tie - 1e-12:
+        if v[a] >= best - 1e-12 and w_row[a] >= tie - 1e-12:
             count += 1
-    k = int(u * count)
-    if k >= count:
-        k = count - 1
+    k = min(int(u * count), count - 1)
     for a in range(4):
-        y = nbr_row[a]
-        if y < 0 or model[y] == OCCUPIED:
-            continue
-        v = entry_value(E, model, y, target, gamma, unknown)
-        if math.isnan(v):
-            v = 0.0
-        if v >= best - 1e-12 and w_row[a] >= tie - 1e-12:
+        if v[a] >= best - 1e-12 and w_row[a] >= tie - 1e-12:
             if k == 0:
                 return a
             k -= 1

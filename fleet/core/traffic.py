@@ -33,7 +33,7 @@ from typing import Literal, Protocol, cast
 import numpy as np
 
 from fleet.core.grid import DELTAS, Cell
-from fleet.core.learner import BlockReason
+from fleet.core.learner import BlockReason, check_choice
 
 TrafficMode = Literal["none", "reservations"]
 """``none``: no reservations (the papers' rule); ``reservations``: :class:`Traffic`."""
@@ -79,15 +79,13 @@ class Decision(Protocol):
 
 def check_traffic(value: object) -> TrafficMode:
     """``value`` when it is a traffic mode, else ValueError naming the choices."""
-    if value not in TRAFFIC_MODES:
-        raise ValueError(f"traffic must be one of {', '.join(TRAFFIC_MODES)}, got {value!r}")
+    check_choice("traffic", value, TrafficMode)
     return cast(TrafficMode, value)
 
 
 def check_traffic_choice(value: object) -> TrafficChoice:
     """``value`` when it is ``auto`` or a traffic mode, else ValueError naming the choices."""
-    if value not in TRAFFIC_CHOICES:
-        raise ValueError(f"traffic must be one of {', '.join(TRAFFIC_CHOICES)}, got {value!r}")
+    check_choice("traffic", value, TrafficChoice)
     return cast(TrafficChoice, value)
 
 

@@ -80,7 +80,7 @@ class CentralExecutor(StepExecutor, Protocol):
 
 
 def rank_for(preset: Preset, agents: int) -> dict[int, int] | None:
-    """Rank = agent id for the ``retreat`` escape rule; none for the paper's rule."""
+    """Rank = agent id for the ``retreat`` and ``aside`` escape rules; none for the paper's."""
     return None if PRESETS[preset].escape == "paper" else {k: k for k in range(agents)}
 
 

@@ -582,7 +582,7 @@ def parallel_env(maze: Maze | str | Path | None = None, agents: int = 1, executo
     """The maze fleet as a PettingZoo ``ParallelEnv`` (see :class:`MazeParallelEnv`).
 
     ``options``: ``legs`` (1), ``world_model`` (False), ``ranked`` (True: arbitration ranks by
-    agent id, the default preset's retreat rule; False: the paper's, every robot in a conflict
+    agent id, as the default preset's escape rule; False: the paper's, every robot in a conflict
     yields), ``render_mode`` (``ansi``), ``traffic`` (``none``; ``reservations``: central's
     corridor reservations, DESIGN §6; grid and physical); physical: ``image`` ``(W, H)``,
     ``camera_hz``, ``link`` (``ideal``/``radio``), ``cruise``; zenoh: ``connect``, ``fleet``,

@@ -203,12 +203,16 @@ def test_old_checkpoint_state_is_upgraded():
     ag = make(shape=(2, 2))
     state = ag.state_dict()
     old = {k: v for k, v in state.items() if k not in ("W", "prio", "started", "mates",
-                                                       "return_ready")}
+                                                       "return_ready", "last_move")}
     old["w"] = np.arange(16, dtype=np.float64).reshape(4, 4)
     fresh = make(shape=(2, 2))
     fresh.load_state_dict(upgrade_state(old))
     np.testing.assert_array_equal(fresh.W[0], old["w"])
     assert not fresh.W[1].any() and not fresh.prio.any()
+    # Written before the aside escape: the way the robot came is not known.
+    fresh.last_move = 2
+    fresh.load_state_dict({k: v for k, v in state.items() if k != "last_move"})
+    assert fresh.last_move == -1
     q = DynaQAgent(0, (2, 2), (0, 0), LearnerConfig(learner="dyna-q"), np.random.default_rng(0))
     qs = {k: v for k, v in q.state_dict().items() if k != "prio"}
     q.load_state_dict(qs)
@@ -227,3 +231,45 @@ def test_a_robot_refused_reserved_again_and_again_steps_aside():
     assert ag.escaping and ag.escape_blocked == Action.RIGHT  # then makes way
     assert ag.leg.robot_blocks == RESERVED_PATIENCE and ag.leg.deadlocks == 0
     assert ag.reserved_run == 0
+
+
+def first_escape_steps(escape: str, conflicts: int = 1, shape=(3, 3), start=(1, 1)) -> set[int]:
+    """The first step of the yield of a robot that came in from the left and was blocked going
+    right, over many seeds."""
+    from fleet.core.learner import BlockReason
+
+    seen = set()
+    for seed in range(40):
+        ag = DynaAgent(0, shape, (start[0], start[1] - 1), PRESETS["default"].with_(
+            escape=escape), np.random.default_rng(seed))
+        ag.observe(Action.RIGHT, Outcome.MOVED, start, False)
+        ag.conflicts = conflicts - 1
+        ag.observe(Action.RIGHT, Outcome.BLOCKED, reason=BlockReason.SWAP, must_yield=True)
+        assert ag.escaping
+        seen.add(ag.decide())
+    return seen
+
+
+def test_aside_yields_off_the_way_it_came_when_it_can():
+    assert PRESETS["default"].escape == "aside" and PRESETS["v1"].escape == "retreat"
+    # At a junction: never back where it came from (the robot it met is likely going there).
+    assert first_escape_steps("aside") == {Action.UP, Action.DOWN}
+    assert first_escape_steps("retreat") == {Action.UP, Action.DOWN, Action.LEFT}
+    # From the second conflict in a row on, any way but the blocked one, as retreat.
+    assert first_escape_steps("aside", conflicts=2) == {Action.UP, Action.DOWN, Action.LEFT}
+    # In a corridor the way back is the only way: it takes it.
+    assert first_escape_steps("aside", shape=(1, 5), start=(0, 2)) == {Action.LEFT}
+
+
+def test_a_robot_told_to_make_way_steps_aside_at_once_without_a_deadlock():
+    from fleet.core.learner import BlockReason
+
+    ag = make(shape=(3, 3), start=(1, 1))
+    ag.observe(Action.RIGHT, Outcome.BLOCKED, reason=BlockReason.RESERVED, must_yield=True)
+    assert ag.escaping and ag.escape_blocked == Action.RIGHT
+    assert ag.leg.robot_blocks == 1 and ag.leg.deadlocks == 0
+    assert ag.decide() != Action.RIGHT
+    # The paper's escape knows no traffic: it waits.
+    paper = make(shape=(3, 3), start=(1, 1), escape="paper")
+    paper.observe(Action.RIGHT, Outcome.BLOCKED, reason=BlockReason.RESERVED, must_yield=True)
+    assert not paper.escaping and paper.leg.robot_blocks == 1

@@ -29,6 +29,11 @@ def reserved(agent: int) -> Verdict:
     return Verdict(agent, False, BlockReason.RESERVED, must_yield=False)
 
 
+def make_way(agent: int) -> Verdict:
+    """Refused, and told to step aside: a robot is about to come out where it waits."""
+    return Verdict(agent, False, BlockReason.RESERVED, must_yield=True)
+
+
 def granted(agent: int) -> Verdict:
     return Verdict(agent, True)
 
@@ -36,8 +41,9 @@ def granted(agent: int) -> Verdict:
 class Floor:
     """Robots on a free-cell map, moved round by round through :func:`arbitrate` with traffic."""
 
-    def __init__(self, text: str, cells: Mapping[int, Cell], patience: int = 8) -> None:
-        self.traffic = Traffic(floor(text), patience)
+    def __init__(self, text: str, cells: Mapping[int, Cell], patience: int = 8,
+                 goal: Cell | None = None, starts: Mapping[int, Cell] | None = None) -> None:
+        self.traffic = Traffic(floor(text), patience, goal, starts)
         self.cells = dict(cells)
 
     def round(self, moves: Mapping[int, Cell]) -> dict[int, Verdict]:
@@ -196,8 +202,9 @@ def test_a_robot_inside_is_never_refused_and_a_turn_against_others_closes_both_e
     assert f.round({1: (1, 1)}) == {1: granted(1)}
     assert f.traffic.occupants(seg.index) == {0: 0, 1: None}
     assert f.round({3: (1, 0)}) == {3: granted(3)}
-    # Neither end lets anybody in: from the left toward robot 1, from the right toward robot 0.
-    assert f.round({3: (1, 1), 2: (1, 7)}) == {3: reserved(3), 2: reserved(2)}
+    # Neither end lets anybody in: from the left toward robot 1, from the right toward robot 0;
+    # robot 1 stands at the left end, its way unknown: robot 3 in its way out must make way.
+    assert f.round({3: (1, 1), 2: (1, 7)}) == {3: make_way(3), 2: reserved(2)}
     # Robot 1 turns back: in step with robot 0 again, and the left end is open again.
     assert f.round({1: (1, 2)}) == {1: granted(1)}
     assert f.traffic.occupants(seg.index) == {0: 0, 1: 0}
@@ -217,7 +224,60 @@ def test_a_robot_alone_that_turns_round_flips_its_entry_end() -> None:
     assert f.traffic.occupants(seg.index) == {0: 1}
     assert f.round({1: (1, 7)}) == {1: granted(1)}  # from the right: behind it
     assert f.round({2: (1, 0)}) == {2: granted(2)}
-    assert f.round({2: (1, 1)}) == {2: reserved(2)}  # from the left: toward both
+    # From the left: toward both, and robot 0 is about to come out there: make way.
+    assert f.round({2: (1, 1)}) == {2: make_way(2)}
+
+
+def test_a_robot_waiting_at_the_mouth_makes_way_only_when_one_is_about_to_come_out() -> None:
+    f = Floor(CORRIDOR, {0: (1, 8), 1: (1, 0)})
+    for cell in ((1, 7), (1, 6), (1, 5)):
+        f.round({0: cell})  # robot 0 comes in from the right, toward robot 1's end
+    assert f.round({1: (1, 1)}) == {1: reserved(1)}  # 4 cells away: robot 1 waits
+    f.round({0: (1, 4)})
+    f.round({0: (1, 3)})
+    assert f.round({1: (1, 1)}) == {1: reserved(1)}  # 2 cells: still waits
+    f.round({0: (1, 2)})
+    assert f.round({1: (1, 1)}) == {1: make_way(1)}  # next to the end: robot 1 steps aside
+    assert f.round({1: (0, 0)}) == {1: granted(1)}
+    f.round({0: (1, 1)})
+    assert f.round({0: (1, 0)}) == {0: granted(0)}  # out, and nobody met face to face
+
+
+def test_a_robot_heading_home_closes_the_corridor_it_turns_round_in() -> None:
+    # Robot 0's start is inside the corridor: on its way back it will turn round there, so
+    # nobody is let in behind it; once it has turned, robots may follow it out.
+    f = Floor(CORRIDOR, {0: (2, 8), 1: (0, 8)}, goal=(2, 0), starts={0: (1, 4), 1: (0, 8)})
+    f.traffic.homeward.add(0)
+    assert f.round({0: (1, 8)}) == {0: granted(0)}
+    assert f.round({0: (1, 7)}) == {0: granted(0)}
+    seg = f.traffic.segment_of((1, 4))
+    assert seg is not None and f.traffic.occupants(seg.index) == {0: 1}
+    assert f.round({1: (1, 8)}) == {1: granted(1)}
+    assert f.round({1: (1, 7)}) == {1: reserved(1)}  # behind a robot that turns round ahead
+    for cell in ((1, 6), (1, 5), (1, 4)):
+        f.round({0: cell})
+    f.traffic.sync(f.cells)  # what the next round sees first
+    assert 0 not in f.traffic.homeward  # on its start: heading for the goal, either way out
+    assert f.traffic.occupants(seg.index) == {0: None}
+    assert f.round({0: (1, 3)}) == {0: granted(0)}  # it goes on to the left
+    assert f.round({1: (1, 7)}) == {1: granted(1)}  # and robot 1 may follow it
+
+
+def test_a_corridor_with_the_goal_takes_one_robot_at_a_time() -> None:
+    f = Floor(CORRIDOR, {0: (1, 0), 1: (0, 0)}, goal=(1, 5), starts={0: (1, 0), 1: (0, 0)})
+    assert f.round({0: (1, 1), 1: (1, 0)}) == {0: granted(0), 1: granted(1)}
+    assert f.round({1: (1, 1), 0: (1, 2)}) == {1: reserved(1), 0: granted(0)}
+    for cell in ((1, 3), (1, 4), (1, 5)):
+        f.round({0: cell})
+    f.traffic.sync(f.cells)  # what the next round sees first
+    assert 0 in f.traffic.homeward  # at the goal: it turns round, heading for its start
+    assert f.round({1: (1, 1)}) == {1: reserved(1)}  # it may come back either way
+    assert f.round({0: (1, 6)}) == {0: granted(0)}  # it goes on to the right
+    assert f.round({1: (1, 1)}) == {1: granted(1)}  # and no longer turns in there: follow it
+    # Without a goal on record nobody turns: the corridor is one way as before.
+    g = Floor(CORRIDOR, {0: (1, 0), 1: (0, 0)})
+    g.round({0: (1, 1), 1: (1, 0)})
+    assert g.round({1: (1, 1), 0: (1, 2)}) == {1: granted(1), 0: granted(0)}
 
 
 def test_robots_placed_inside_count_as_both_ways_and_are_never_refused() -> None:
@@ -233,15 +293,17 @@ def test_robots_placed_inside_count_as_both_ways_and_are_never_refused() -> None
 
 
 def test_random_walks_refuse_entries_only() -> None:
-    """RESERVED answers an entry into a segment, or a robot leaving one whose way out is taken
-    (face to face with a robot entering, which must yield, or by one standing there, told to make
-    way); nothing else, and no robot moving inside one."""
+    """RESERVED answers an entry into a segment (with must_yield when a robot inside is about to
+    come out there), or a robot leaving one whose way out is taken (face to face with a robot
+    entering, which must yield, or by one standing there, told to make way); nothing else, and
+    no robot moving inside one."""
     maze = parse_maze(CORRIDOR_MAZE, "<corridors>")
     ex = GridExecutor(maze, 4, rank={k: k for k in range(4)}, traffic="reservations")
     traffic = ex.traffic
     assert traffic is not None
     rng = np.random.default_rng(3)
-    seen = {"entry": 0, "leaving": 0, "leaving, told to make way": 0}
+    seen = {"entry": 0, "entry, told to make way": 0, "leaving": 0,
+            "leaving, told to make way": 0}
     for seq in range(1, 3001):
         before = dict(ex.cells)
         actions = {k: int(rng.integers(4)) for k in range(4)}
@@ -251,12 +313,13 @@ def test_random_walks_refuse_entries_only() -> None:
         for k, r in answers.items():
             if r.reason != BlockReason.RESERVED:
                 continue
-            assert r.must_yield is False and r.cell == before[k]
+            assert r.cell == before[k]
             target = step_cell(before[k], actions[k])
             here, there = traffic.segment_of(before[k]), traffic.segment_of(target)
             if there is not None and here is not there:
-                seen["entry"] += 1
+                seen["entry, told to make way" if r.must_yield else "entry"] += 1
                 continue
+            assert r.must_yield is False
             # Leaving: the robot in its way out asks for its cell, and must yield; or it asked
             # for another step: it is told to make way at its next refused entry.
             assert here is not None and there is None
@@ -267,7 +330,7 @@ def test_random_walks_refuse_entries_only() -> None:
             else:
                 assert other in traffic.make_way
                 seen["leaving, told to make way"] += 1
-    assert all(seen.values()) and len(seen) == 3, seen
+    assert all(seen.values()) and len(seen) == 4, seen
 
 
 # -- the executors -------------------------------------------------------------------------------
@@ -377,6 +440,9 @@ def test_the_physical_executor_refuses_an_entry_against_the_traffic() -> None:
             ex = PhysicalExecutor(w, 2, 0.25, link="ideal", camera_rate_hz=10.0,
                                   controller=fast, traffic=mode)  # type: ignore[arg-type]
             assert (ex.traffic is None) == (mode == "none")
+            if ex.traffic is not None:  # turning points: the goal vision found, the starts seen
+                assert ex.traffic.goal == ex.goal == maze.goal
+                assert ex.traffic.starts == ex.starts == {0: maze.starts[0], 1: maze.starts[1]}
             ex.submit(0, int(Action.RIGHT), 1)  # (1, 0) -> (1, 1): a junction
             assert ex.advance(0.0) == []
             done = []
@@ -468,9 +534,9 @@ def test_a_robot_waiting_in_the_way_out_is_told_to_make_way() -> None:
     ex.submit(1, Action.LEFT, 2)  # onto A's cell: B waits, A is told to make way
     (r,) = ex.advance(0.0)
     assert r.reason == BlockReason.RESERVED and not r.must_yield
-    ex.submit(0, Action.RIGHT, 1)  # A asks to enter the dead end B is leaving
+    ex.submit(0, Action.RIGHT, 1)  # A asks to enter the dead end B is leaving: not a deadlock
     (r,) = ex.advance(0.0)
-    assert r.reason == BlockReason.SWAP and r.must_yield
+    assert r.reason == BlockReason.RESERVED and r.must_yield
     ex.submit(0, Action.UP, 2)  # A makes way; B then gets out
     ex.advance(0.0)
     ex.submit(1, Action.LEFT, 3)

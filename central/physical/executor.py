@@ -186,12 +186,14 @@ class PhysicalExecutor:
             raise RuntimeError(f"robots {missing} not found in the first camera frame")
         self.vision: CellVisionResult = classify_cells(image, self.loop.calibration, self.frame,
                                                        vision)
-        #: The corridor reservations over the floor vision sees (None: none, the papers' rule).
-        self.traffic: Traffic | None = (Traffic(self._floor(), traffic_patience)
-                                        if traffic == "reservations" else None)
-        self._traffic_vision = self.vision
         self._cell: list[Cell] = [self._measured_cell(k) for k in range(self.n)]
         self._starts = dict(enumerate(self._cell))
+        #: The corridor reservations over the floor vision sees (None: none, the papers' rule);
+        #: the robots turn round at the goal vision found and at the cells they started on.
+        self.traffic: Traffic | None = (
+            Traffic(self._floor(), traffic_patience, self.vision.goal, self._starts)
+            if traffic == "reservations" else None)
+        self._traffic_vision = self.vision
         for k, c in enumerate(self._cell):
             if k in gone:
                 continue
@@ -388,6 +390,7 @@ class PhysicalExecutor:
             actions[agent] = (action, seq)
         if self.traffic is not None and self._traffic_vision is not self.vision:
             self.traffic.set_free(self._floor())  # the cells were classified again
+            self.traffic.set_turns(self.vision.goal, self._starts)
             self._traffic_vision = self.vision
         verdicts = arbitrate(requests, positions, rank=self.rank, in_flight=in_flight,
                              allow_follow=False, traffic=self.traffic) if requests else {}

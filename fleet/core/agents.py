@@ -83,10 +83,12 @@ class AgentBase:
         self.leg = self._new_leg()
         self.completed: list[LegStats] = []
         # Escape state (DESIGN §6): steps of the retreat left, the action that was blocked, the
-        # last retreat step, conflicts in a row, and whether the step in flight is a retreat.
+        # last retreat step, conflicts in a row, and whether the step in flight is a retreat;
+        # the last step of the policy (the way the robot came, for ``aside``).
         self.escape_left = 0
         self.escape_blocked = -1
         self.escape_last = -1
+        self.last_move = -1
         self.conflicts = 0
         self.escape_pending = False
         #: The action that last hit an obstacle the model holds free (-1: none), see observe.
@@ -191,10 +193,14 @@ class AgentBase:
     # -- escape rule (DESIGN §6) ------------------------------------------------------------------
     def _escape_action(self) -> int:
         cand = [a for a in self.executable() if a != self.escape_blocked]
-        if self.config.escape == "retreat" and self.escape_last >= 0 and len(cand) > 1:
-            back = int(OPPOSITE[self.escape_last])
-            if back in cand:
-                cand.remove(back)
+        if self.escape_last >= 0:
+            back = int(OPPOSITE[self.escape_last])  # retreat: never back along the retreat
+        elif self.config.escape == "aside" and self.conflicts <= 1 and self.last_move >= 0:
+            back = int(OPPOSITE[self.last_move])  # aside: first off the way it came
+        else:
+            back = -1
+        if self.config.escape != "paper" and back in cand and len(cand) > 1:
+            cand.remove(back)
         if not cand:
             return -1
         return cand[int(self.rng.random() * len(cand)) % len(cand)]
@@ -203,9 +209,11 @@ class AgentBase:
         if reason == BlockReason.RESERVED:
             # Traffic ahead (DESIGN §6): wait, no conflict, no escape; but not for ever: after
             # RESERVED_PATIENCE refusals in a row (robots waiting on each other round a
-            # junction) it steps aside like a robot that yields.
+            # junction) it steps aside like a robot that yields. Told to make way (must_yield:
+            # it stands where a robot is about to come out of a corridor) it steps aside now.
             self.reserved_run += 1
-            if self.reserved_run < RESERVED_PATIENCE or self.config.escape != "retreat":
+            if self.config.escape == "paper" or (
+                    self.reserved_run < RESERVED_PATIENCE and not must_yield):
                 self.leg.robot_blocks += 1
                 return
             self.reserved_run = 0
@@ -312,6 +320,7 @@ class AgentBase:
             self.escape_last = action
         else:
             self.conflicts = 0
+            self.last_move = action
             msg = self._learn(x, action, y)
             if msg is not None:
                 out.append(msg)
@@ -359,7 +368,7 @@ class AgentBase:
     _STATE_ARRAYS: tuple[str, ...] = ("model", "free_cells", "slot")
     _STATE_SCALARS: tuple[str, ...] = ("goal", "start", "n_free", "pos", "direction", "legs_done",
                                        "escape_left", "escape_blocked", "escape_last",
-                                       "conflicts", "bumped", "reserved_run")
+                                       "conflicts", "bumped", "reserved_run", "last_move")
 
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this agent is (tables, model, rng)."""
@@ -695,10 +704,14 @@ Agent = DynaAgent | DynaQAgent
 
 def upgrade_state(state: dict[str, Any]) -> dict[str, Any]:
     """A learner state written before separate directions and prioritized sweeping (one policy
-    ``w``, no queue), in today's layout; any other state unchanged."""
-    if "prio" in state or not isinstance(state.get("model"), np.ndarray):
+    ``w``, no queue), or before the ``aside`` escape (no ``last_move``: the way the robot came is
+    unknown), in today's layout; any other state unchanged."""
+    if not isinstance(state.get("model"), np.ndarray):
         return state
     state = dict(state)
+    state.setdefault("last_move", -1)
+    if "prio" in state:
+        return state
     state["prio"] = np.zeros(state["model"].shape[0])
     state.setdefault("bumped", -1)
     state.setdefault("reserved_run", 0)

@@ -77,9 +77,9 @@ def arbitrate(requests: Sequence[Request], positions: Mapping[int, Cell],
         traffic.sync({a: in_flight.get(a, c) for a, c in positions.items()})
         for agent in traffic.refusals(requests, positions):
             if agent in traffic.make_way:
-                # It waits to enter while standing in the way out of a robot inside (asked in
-                # an earlier round, so not a swap of this one): it makes way.
-                block(agent, BlockReason.SWAP, must_yield=True)
+                # It waits to enter while standing in the way out of a robot inside, coming
+                # out (not a swap of this round): it makes way, before they meet.
+                block(agent, BlockReason.RESERVED, must_yield=True)
             else:
                 block(agent, BlockReason.RESERVED, must_yield=False)
         traffic.make_way -= by_agent.keys()

@@ -48,7 +48,7 @@ class GridExecutor:
         self._pending: list[tuple[int, int, int]] = []
         #: The corridor reservations (None: none, the papers' rule).
         self.traffic: Traffic | None = (
-            Traffic(~maze.obstacles, traffic_patience)
+            Traffic(~maze.obstacles, traffic_patience, maze.goal, self.starts)
             if check_traffic(traffic) == "reservations" else None)
 
     #: Every step is answered in ``advance(0.0)``, cheaply: central answers inside the query.

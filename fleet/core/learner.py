@@ -59,7 +59,7 @@ Message = Discovery | PolicyValue
 LearnerKind = Literal["dyna-ac", "dyna-q"]
 Merge = Literal["mirrored", "literal"]
 Actor = Literal["paper", "bounded"]
-Escape = Literal["paper", "retreat"]
+Escape = Literal["paper", "retreat", "aside"]
 Preset = Literal["default", "paper", "v1"]
 Planner = Literal["uniform", "prioritized"]
 Exploration = Literal["none", "optimistic"]
@@ -100,12 +100,16 @@ class LearnerConfig:
     ``exp(-2 w_max) / 4`` (see :func:`min_action_probability`)."""
     w_max: float = 3.0
     """Bound on policy values with ``actor='bounded'``."""
-    escape: Escape = "retreat"
+    escape: Escape = "aside"
     """``paper``: one uniformly random step after any conflict; ``retreat``: the robot of lower
     priority yields and retreats on a non-backtracking random walk for a random number of steps
-    drawn from a window that doubles with every repeated conflict (binary exponential backoff)."""
+    drawn from a window that doubles with every repeated conflict (binary exponential backoff);
+    ``aside``: ``retreat`` whose first step after a first conflict avoids the cell the robot came
+    from when it has another way (a side branch: the robot it meets is most likely going where
+    it came from)."""
     hold_conflicts: int = 2
-    """With ``retreat``: a robot with priority yields too after this many conflicts in a row."""
+    """With ``retreat`` or ``aside``: a robot with priority yields too after this many conflicts
+    in a row."""
     backoff_max_exp: int = 6
     """The retreat window is at most ``2**backoff_max_exp`` steps."""
     epsilon: float = 0.1
@@ -180,7 +184,7 @@ PRESETS: dict[Preset, LearnerConfig] = {
                            directions="transform"),
     "default": LearnerConfig(),
     "v1": LearnerConfig(planner="uniform", exploration="none", execution="boltzmann",
-                        directions="transform"),
+                        directions="transform", escape="retreat"),
 }
 
 

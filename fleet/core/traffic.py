@@ -53,6 +53,9 @@ def resolve_traffic(choice: str, preset: str) -> TrafficMode:
     return check_traffic(choice)
 #: Refusals after which a waiting robot closes the segment's other end (:class:`Traffic`).
 DEFAULT_PATIENCE = 8
+#: A robot waiting at a corridor's mouth is told to make way when a robot inside is this many
+#: cells from that end or fewer, coming out (:class:`Traffic`).
+MAKE_WAY_CELLS = 1
 
 _STEPS = tuple((int(r), int(c)) for r, c in DELTAS)
 
@@ -214,10 +217,16 @@ class Traffic:
     which entries of a round are refused. :func:`fleet.core.arbitration.arbitrate` does all three.
     """
 
-    def __init__(self, free: np.ndarray, patience: int = DEFAULT_PATIENCE) -> None:
+    def __init__(self, free: np.ndarray, patience: int = DEFAULT_PATIENCE,
+                 goal: Cell | None = None, starts: Mapping[int, Cell] | None = None) -> None:
         if not 1 <= patience <= 1_000_000:
             raise ValueError(f"patience must be in 1..1000000, got {patience}")
         self.patience = int(patience)
+        #: Where robots turn round (:meth:`set_turns`), and the robots on their way back to
+        #: their start (the others head for the goal).
+        self.goal: Cell | None = None
+        self.starts: dict[int, Cell] = {}
+        self.homeward: set[int] = set()
         #: Per robot on the floor inside a segment: (segment, entry end or None).
         self.inside: dict[int, tuple[int, int | None]] = {}
         self._waits: dict[int, _Wait] = {}
@@ -227,6 +236,7 @@ class Traffic:
         #: their next refused entry is answered "make way" (arbitration's swap rule).
         self.make_way: set[int] = set()
         self.set_free(free)
+        self.set_turns(goal, starts or {})
 
     # -- the floor -----------------------------------------------------------------------------
     def set_free(self, free: np.ndarray) -> None:
@@ -239,6 +249,36 @@ class Traffic:
         self.inside.clear()
         self._waits.clear()
         self.claims.clear()
+
+    def set_turns(self, goal: Cell | None, starts: Mapping[int, Cell]) -> None:
+        """Where robots turn round: at the ``goal`` (None: not known), and robot ``k`` at
+        ``starts[k]``, where its way back ends. A robot heads for the goal until it stands on
+        it, then for its start (when it has one on record) until it stands on that."""
+        self.goal = None if goal is None else (int(goal[0]), int(goal[1]))
+        self.starts = {int(k): (int(c[0]), int(c[1])) for k, c in starts.items()}
+
+    def _turns_at(self, agent: int) -> Cell | None:
+        return self.starts.get(agent) if agent in self.homeward else self.goal
+
+    def _turn(self, agent: int, cell: Cell) -> bool:
+        """Note that ``agent`` stands on ``cell``; True when it turns round there."""
+        if agent in self.homeward:
+            if cell == self.starts.get(agent):
+                self.homeward.discard(agent)
+                return True
+        elif cell == self.goal and agent in self.starts:
+            self.homeward.add(agent)
+            return True
+        return False
+
+    def _turning(self, seg_index: int, but: int) -> bool:
+        """Whether a robot inside ``seg_index`` (other than ``but``) turns round in it: it will
+        come back the way it came, so a robot let in behind it would meet it face to face."""
+        for a in self.occupants(seg_index):
+            t = self._turns_at(a)
+            if a != but and t is not None and self._where.get(t, (-1, 0))[0] == seg_index:
+                return True
+        return False
 
     def segment_of(self, cell: Cell) -> Segment | None:
         w = self._where.get((int(cell[0]), int(cell[1])))
@@ -269,11 +309,15 @@ class Traffic:
         for agent in [a for a in self._waits if a not in positions]:
             self._forget_wait(agent)
         self.make_way &= set(positions)
+        self.homeward &= set(positions)
         for agent, cell in positions.items():
-            w = self._where.get((int(cell[0]), int(cell[1])))
+            cell = (int(cell[0]), int(cell[1]))
+            turned = self._turn(agent, cell)
+            w = self._where.get(cell)
             if w is None:
                 self.inside.pop(agent, None)
-            elif self.inside.get(agent, (None, None))[0] != w[0]:
+            elif turned or self.inside.get(agent, (None, None))[0] != w[0]:
+                # Placed, relocated, or turning round here: it may leave by either end.
                 self.inside[agent] = (w[0], None)
 
     def _forget_wait(self, agent: int) -> None:
@@ -314,6 +358,8 @@ class Traffic:
                     admitted.append((agent, end))
                 else:
                     refused.add(agent)
+                    if end is not None and self._coming_out(seg, end, inside, positions):
+                        self.make_way.add(agent)
             ends = {end for _, end in admitted}
             if len(ends) > 1:  # an empty segment entered from both ends at once: one end goes
                 first = self._first_end(seg_index, admitted)
@@ -324,12 +370,24 @@ class Traffic:
                 agent: int) -> bool:
         if end is None:
             return not inside  # entering not through an end (the map is off): only when empty
-        if seg.dead_end:
+        if seg.dead_end or self._turning(seg.index, agent):
             return not inside
         claimant = self.claims.get(seg.index)
         if claimant is not None and claimant != agent and self._waits[claimant].end != end:
             return False
         return all(e == end for e in inside.values())
+
+    def _coming_out(self, seg: Segment, end: int, inside: Mapping[int, int | None],
+                    positions: Mapping[int, Cell]) -> bool:
+        """Whether a robot inside ``seg`` is at most :data:`MAKE_WAY_CELLS` cells from ``end``
+        and moving toward it (or its way unknown): it is about to come out there."""
+        last = 0 if end == 0 else len(seg.cells) - 1
+        for a, came_by in inside.items():
+            cell = positions.get(a)
+            w = None if cell is None else self._where.get((int(cell[0]), int(cell[1])))
+            if came_by != end and w is not None and abs(w[1] - last) <= MAKE_WAY_CELLS:
+                return True
+        return False
 
     def _first_end(self, seg_index: int, admitted: Sequence[tuple[int, int | None]]) -> int | None:
         claimant = self.claims.get(seg_index)

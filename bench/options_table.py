@@ -1,7 +1,8 @@
 """Real steps per leg of each learner option against the default (DESIGN §3-§5, README "Fewer
 real steps"): 100 runs per row, mean and 95 % interval, unfinished legs counted with the steps
 they took; the first leg against the number of free cells from 10x10 to 40x40; and fleets of 1,
-2 and 4 agents (first leg, converged legs' steps, decisions and deadlocks).
+2 and 4 agents (first leg, converged legs' steps, decisions, rounds standing and deadlocks;
+the default, and with the v1 escape rule).
 
 Run: ``.venv/bin/python -m bench.options_table`` (prints Markdown; ``--runs``, ``--trials``,
 ``--jobs``, ``--tables options,scaling,fleet`` to choose). Every run is the in-process simulator
@@ -111,6 +112,12 @@ def scaling_table(pool: ProcessPoolExecutor, n: int) -> None:
               f"{np.mean(first) / free:.2f} | {mean_ci(leg_column(res, 1))} |", flush=True)
 
 
+#: Fleet rows besides the default (2 and 4 agents, ``--traffic auto``): the escape rule of v1.
+FLEET_VARIANTS: dict[str, dict[str, Any]] = {
+    "--escape retreat": {"escape": "retreat"},
+}
+
+
 def fleet_table(pool: ProcessPoolExecutor, mazes: list[str], n: int, trials: int,
                 traffics: Sequence[str]) -> None:
     for name in mazes:
@@ -118,30 +125,36 @@ def fleet_table(pool: ProcessPoolExecutor, mazes: list[str], n: int, trials: int
         print(f"\n#### `{name}`: fleets ({n} runs, {trials} legs; converged: legs "
               f"{trials - 3}-{trials}, per agent and leg)\n")
         print("| agents | traffic | first leg | first leg / 1 agent's | converged steps | "
-              "steps / shortest | decisions / shortest | deadlocks per converged leg | "
-              "unfinished |")
-        print("|---|---|---|---|---|---|---|---|---|")
+              "steps / shortest | decisions / shortest | rounds standing | "
+              "deadlocks per converged leg | unfinished |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         one_first = None
-        for traffic in traffics:
-            for agents in (1, 2, 4):
-                if agents > len(maze.starts):
-                    continue
-                res = runs(pool, maze, agents, {}, trials, n, traffic)
-                first = leg_column(res, 0)
-                if agents == 1 and one_first is None:
-                    one_first = float(np.mean(first))
-                late = range(trials - 4, trials)
-                steps = [v for k in late for v in leg_column(res, k)]
-                dec = [v for k in late for v in leg_column(res, k, "decisions")]
-                dead = [v for k in late for v in leg_column(res, k, "deadlocks")]
-                ratio = f"{np.mean(first) / one_first:.2f}" if one_first else "-"
-                # Each agent's own shortest path (their starts differ), over the same legs.
-                best = [shortest_path_length(maze, maze.starts[k]) for run in res
-                        for k, legs in enumerate(run) for leg in late if leg < len(legs)]
-                print(f"| {agents} | {traffic} | {mean_ci(first)} | {ratio} | "
-                      f"{np.mean(steps):.1f} | {np.mean(steps) / np.mean(best):.2f} | "
-                      f"{np.mean(dec) / np.mean(best):.2f} | {np.mean(dead):.2f} | "
-                      f"{unfinished(res)} |", flush=True)
+        rows: list[tuple[str, int, str, dict[str, Any]]] = [
+            (traffic, agents, "", {}) for traffic in traffics for agents in (1, 2, 4)]
+        rows += [("auto", agents, label, changes) for label, changes in FLEET_VARIANTS.items()
+                 for agents in (2, 4)]
+        for traffic, agents, label, changes in rows:
+            if agents > len(maze.starts):
+                continue
+            res = runs(pool, maze, agents, changes, trials, n, traffic)
+            first = leg_column(res, 0)
+            if agents == 1 and one_first is None:
+                one_first = float(np.mean(first))
+            late = range(trials - 4, trials)
+            steps = [v for k in late for v in leg_column(res, k)]
+            dec = [v for k in late for v in leg_column(res, k, "decisions")]
+            dead = [v for k in late for v in leg_column(res, k, "deadlocks")]
+            ratio = f"{np.mean(first) / one_first:.2f}" if one_first else "-"
+            # Each agent's own shortest path (their starts differ), over the same legs.
+            best = [shortest_path_length(maze, maze.starts[k]) for run in res
+                    for k, legs in enumerate(run) for leg in late if leg < len(legs)]
+            # Rounds a robot decided but did not move (waits, refusals, blocks, bumps).
+            standing = np.mean(dec) - np.mean(steps)
+            print(f"| {agents} | {traffic}{' ' + label if label else ''} | "
+                  f"{mean_ci(first)} | {ratio} | "
+                  f"{np.mean(steps):.1f} | {np.mean(steps) / np.mean(best):.2f} | "
+                  f"{np.mean(dec) / np.mean(best):.2f} | {standing:.1f} | "
+                  f"{np.mean(dead):.2f} | {unfinished(res)} |", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:

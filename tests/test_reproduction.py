@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -15,46 +16,52 @@ from fleet.core.sim import run_fleet
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def greedy_path(w: np.ndarray, model: np.ndarray, goal: tuple[int, int],
-                start: tuple[int, int]) -> list[tuple[int, int]] | None:
-    """The cells visited following argmax w from ``start``; None if it never reaches the goal."""
-    rows, cols = model.shape
-    cell = start
-    path = [cell]
-    for _ in range(rows * cols):
+Cell = tuple[int, int]
+#: The four actions' moves, in action order (LEFT, RIGHT, UP, DOWN).
+MOVES = ((0, -1), (0, 1), (-1, 0), (1, 0))
+
+
+def walk(start: Cell, goal: Cell, shape: tuple[int, int],
+         step: Callable[[Cell], Cell]) -> list[Cell] | None:
+    """The cells visited from ``start`` taking ``step`` until the goal; None if it never gets
+    there (more steps than cells)."""
+    cell, path = start, [start]
+    for _ in range(shape[0] * shape[1]):
         if cell == goal:
             return path
-        best, best_a = -np.inf, -1
-        for a, (dr, dc) in enumerate(((0, -1), (0, 1), (-1, 0), (1, 0))):
-            r, c = cell[0] + dr, cell[1] + dc
-            if 0 <= r < rows and 0 <= c < cols and model[r, c] != CellState.OCCUPIED \
-                    and w[cell[0], cell[1], a] > best:
-                best, best_a = w[cell[0], cell[1], a], a
-        assert 0 <= best_a < N_ACTIONS
-        cell = (cell[0] + (0, 0, -1, 1)[best_a], cell[1] + (-1, 1, 0, 0)[best_a])
+        cell = step(cell)
         path.append(cell)
     return None
 
 
-def value_path(E: np.ndarray, model: np.ndarray, goal: tuple[int, int],
-               start: tuple[int, int], gamma: float) -> list[tuple[int, int]] | None:
+def neighbours(cell: Cell, shape: tuple[int, int]) -> list[tuple[int, Cell]]:
+    """``(action, cell)`` of the on-grid neighbours of ``cell``, in action order."""
+    out = []
+    for a, (dr, dc) in enumerate(MOVES):
+        r, c = cell[0] + dr, cell[1] + dc
+        if 0 <= r < shape[0] and 0 <= c < shape[1]:
+            out.append((a, (r, c)))
+    return out
+
+
+def greedy_path(w: np.ndarray, model: np.ndarray, goal: Cell, start: Cell) -> list[Cell] | None:
+    """The cells visited following argmax w (the first action of a tie) from ``start``."""
+    def step(cell: Cell) -> Cell:
+        options = [(w[cell[0], cell[1], a], y) for a, y in neighbours(cell, model.shape)
+                   if model[y] != CellState.OCCUPIED]
+        assert options and len(options) <= N_ACTIONS
+        return max(options, key=lambda o: o[0])[1]
+    return walk(start, goal, model.shape, step)
+
+
+def value_path(E: np.ndarray, model: np.ndarray, goal: Cell, start: Cell,
+               gamma: float) -> list[Cell] | None:
     """The cells visited stepping to the known neighbour of highest value (the goal: 1, a free
-    cell y: gamma * E[y]) from ``start``: the default's greedy execution once the way is known;
-    None if it never reaches the goal."""
-    rows, cols = model.shape
-    cell = start
-    path = [cell]
-    for _ in range(rows * cols):
-        if cell == goal:
-            return path
-        options = []
-        for dr, dc in ((0, -1), (0, 1), (-1, 0), (1, 0)):
-            r, c = cell[0] + dr, cell[1] + dc
-            if 0 <= r < rows and 0 <= c < cols and model[r, c] == CellState.FREE:
-                options.append((1.0 if (r, c) == goal else gamma * E[r, c], (r, c)))
-        cell = max(options)[1]
-        path.append(cell)
-    return None
+    cell y: gamma * E[y]) from ``start``: the default's greedy execution once the way is known."""
+    def step(cell: Cell) -> Cell:
+        return max((1.0 if y == goal else gamma * E[y], y)
+                   for _, y in neighbours(cell, model.shape) if model[y] == CellState.FREE)[1]
+    return walk(start, goal, model.shape, step)
 
 
 @pytest.mark.parametrize("preset", ["paper", "v1", "default"])

@@ -14,6 +14,12 @@ in and the end it came in by. Then:
   traffic (only entries are), so a reservation cannot lock anybody in;
 - **anti-starvation**: a robot refused ``patience`` times (without ``patience`` moves in
   between) closes the segment to new entries from the other end until it has entered;
+- **turning points**: a robot turns round at the goal and, on its way back, at its own start
+  (:meth:`Traffic.set_turns`); a segment holding the cell a robot inside will turn round at
+  takes nobody else while it is there (it will come back the way it came);
+- **make way**: a robot refused at a segment's mouth while a robot inside is at most
+  :data:`MAKE_WAY_CELLS` cells from that end, coming out, is told to step aside
+  (``RESERVED`` with ``must_yield``) before they meet;
 - two robots face to face at an entrance (one leaving the segment, one entering it) are left
   to the arbitration's swap rule; there the robot leaving has the way: the one entering is
   answered ``SWAP`` and must yield, the one leaving waits for it (``RESERVED``: no conflict of

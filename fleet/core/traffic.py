@@ -239,7 +239,7 @@ class Traffic:
         #: Per segment closed at one end: the robot waiting at the other end.
         self.claims: dict[int, int] = {}
         #: Robots standing in a corridor's way out while a robot inside wants out through it:
-        #: their next refused entry is answered "make way" (arbitration's swap rule).
+        #: their next refused entry is answered "make way" (RESERVED with must_yield).
         self.make_way: set[int] = set()
         self.set_free(free)
         self.set_turns(goal, starts or {})

@@ -94,8 +94,26 @@ class WorldConfig:
         return self.net.fleet
 
 
+#: Internal errors in a row answering steps after which the world process gives up and exits
+#: (code 1): a world that cannot step stalls the fleet, a dead one is restarted from its floor.
+MAX_STEP_FAILURES = 3
+
+
+def _reply_err(query: Any, text: str) -> None:
+    """Answer ``query`` with an error (the asker learns why at once, not by a timeout)."""
+    try:
+        query.reply_err(text.encode("utf-8"))
+    except Exception:  # the asker may be gone
+        pass
+
+
 class WorldNode:
-    """The zenoh side of the world process; every world call is made under one lock."""
+    """The zenoh side of the world process; every world call is made under one lock.
+
+    A step query that is not valid is answered with an error (``rejected: REASON``) and
+    counted; one the world fails to carry out is answered ``internal: ERROR``, and after
+    :data:`MAX_STEP_FAILURES` of them in a row :attr:`broken` says why the process must end.
+    """
 
     def __init__(self, config: WorldConfig, session: Any, world: Any,
                  receiver: Any = None) -> None:
@@ -110,8 +128,14 @@ class WorldNode:
         self.frames = 0
         self.steps = 0
         self.replayed = 0
+        #: Internal errors in a row answering steps, and why the world gave up (None: it has not).
+        self.failures = 0
+        self.broken: str | None = None
         self._seq = 0
         self._last: tuple[int, bytes] | None = None
+        # Ready before the queryables exist: an info query may arrive the moment they do.
+        self.info = self._make_info()
+        self._saved_at = -math.inf
         f = config.fleet
         self._frames_pub = session.declare_publisher(m.key_world_frames(f))
         self._poses_pub = session.declare_publisher(m.key_world_poses(f))
@@ -127,8 +151,6 @@ class WorldNode:
             session.declare_subscriber(m.key_world_wheels(f), self._on_wheels),
         ]
         self._token = session.liveliness().declare_token(m.key_alive_world(f))
-        self.info = self._make_info()
-        self._saved_at = -math.inf
 
     def _make_info(self) -> bytes:
         w = self.world
@@ -193,6 +215,7 @@ class WorldNode:
                 seq = self._seq
             out = m.encode(wm.WorldState(req.seq, t, poses.tolist(), frame or b""))
             self._last = (req.seq, out)
+            self.failures = 0
             self.save_floor()
             query.reply(query.key_expr, out)
             self._poses_pub.put(m.encode(wm.Poses(seq, t, poses.tolist())))
@@ -200,9 +223,14 @@ class WorldNode:
                 self._frames_pub.put(frame)
         except m.Rejected as exc:
             self.rejections.count(exc.reason)
+            _reply_err(query, f"rejected: {exc.reason}")
         except Exception as exc:  # never let a query take the world down
             self.rejections.count("internal")
-            print(f"world: error answering a step: {exc!r}", file=sys.stderr)
+            self.failures += 1
+            print(f"world: error answering a step: {exc!r}", file=sys.stderr, flush=True)
+            _reply_err(query, f"internal: {exc!r}")
+            if self.failures >= MAX_STEP_FAILURES:
+                self.broken = (f"{self.failures} steps in a row failed, the last with {exc!r}")
         finally:
             query.drop()
 
@@ -316,7 +344,13 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
                   f"{config.camera_hz:g} Hz, {mode}", flush=True)
             period = 1.0 / config.camera_hz
             next_wall = time.monotonic()
+            code = 0
             while not stop.is_set():
+                if node.broken is not None:
+                    print(f"world: giving up: {node.broken}; exiting (restarted, it finds its "
+                          f"floor as last saved)", file=sys.stderr, flush=True)
+                    code = 1
+                    break
                 if not config.free_run:
                     node.serve_steps(0.05)
                     continue
@@ -328,13 +362,14 @@ def main(config: WorldConfig, stop: threading.Event | None = None,
                   f"{node.rejections.snapshot()}", flush=True)
             if receiver is not None:
                 print(f"world: serial radio {receiver.counters()}", flush=True)
-            node.save_floor(force=True)
+            if code == 0:  # a broken world keeps the floor it last saved
+                node.save_floor(force=True)
             node.close()
             if install_signals:
-                exit_watchdog(0, CLOSE_TIMEOUT_S)
+                exit_watchdog(code, CLOSE_TIMEOUT_S)
     finally:
         world.close()
-    return 0
+    return code
 
 
 def write_floor(path: Path, state: dict[str, Any]) -> None:

@@ -437,3 +437,49 @@ def test_damaged_journal_and_checkpoint_do_not_stop_the_fleet(tmp_path: Path) ->
             assert st.agents[k]["last_seq"] == res["seq"]
     finally:
         fleet.close()
+
+
+def test_a_world_that_cannot_step_says_why_and_exits_to_be_restarted(
+        router: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A step query the world rejects is answered with the reason, at once; one it fails to
+    carry out with the error, which central's client reports; after MAX_STEP_FAILURES of those
+    in a row the world process exits with code 1 (its supervisor restarts it from its floor)
+    and leaves the floor as last saved."""
+    from central.physical.zenoh_world import WorldUnavailable, ZenohWorld
+    from simworld import process
+    from simworld.world import World
+
+    fleet = f"w{uuid.uuid4().hex[:8]}"
+    floor = tmp_path / "floor.json"
+    cfg = process.WorldConfig(maze=MAZE, agents=2, image="96x72", state=floor,
+                              net=NetConfig(fleet=fleet, connect=(router,)))
+    stop = threading.Event()
+    code: list[int] = []
+    world = threading.Thread(target=lambda: code.append(process.main(cfg, stop, False)),
+                             daemon=True)
+    world.start()
+    try:
+        with zenoh.open(client_config([router])) as s:
+            zw = ZenohWorld(s, fleet, wait_s=30.0, query_timeout_s=2.0, retries=2)
+            assert zw.render().shape == (72, 96, 3)
+            replies = list(s.get(m.key_world_step(fleet), payload=b"\x93garbage", timeout=2.0))
+            said = [bytes(r.err.payload.to_bytes()).decode() for r in replies if r.err]
+            assert len(said) == 1 and said[0].startswith("rejected: "), said
+            saved = floor.read_bytes()
+
+            def fail(self: World, dt_s: float) -> None:
+                raise RuntimeError("physics server gone")
+
+            monkeypatch.setattr(World, "step", fail)
+            zw.step(0.1)
+            with pytest.raises(WorldUnavailable, match="internal: RuntimeError.*server gone"):
+                zw.sync()  # 2 tries: 2 failures, the world still serves
+            assert world.is_alive()
+            with pytest.raises(WorldUnavailable, match="server gone"):
+                zw.sync()  # the third failure in a row: the world gives up
+            world.join(timeout=30)
+            assert code == [1]
+            assert floor.read_bytes() == saved
+    finally:
+        stop.set()
+        world.join(timeout=30)

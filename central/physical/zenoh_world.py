@@ -150,11 +150,15 @@ class ZenohWorld:
         self._seq += 1
         wheels = [(k, lr[0], lr[1]) for k, lr in self._pending.items() if k not in self._lift]
         payload = m.encode(wm.WorldStep(self._seq, op, dt_s, wheels, tuple(sorted(self._lift))))
+        said = ""  # the world's last error answer
         for _ in range(max(1, self.retries)):
             self.queries += 1
             for reply in self.session.get(m.key_world_step(self.fleet), payload=payload,
                                           timeout=self.query_timeout_s):
                 if reply.ok is None:
+                    if reply.err is not None:
+                        said = bytes(reply.err.payload.to_bytes())[:200].decode("utf-8",
+                                                                                "replace")
                     continue
                 try:
                     state = m.decode(bytes(reply.ok.payload.to_bytes()), wm.WorldState,
@@ -173,5 +177,8 @@ class ZenohWorld:
                 if op == "render" and not state.frame:
                     raise WorldUnavailable("the world answered a render without a frame")
                 return state.frame
+        if said:
+            raise WorldUnavailable(f"the world could not answer {op!r} (seq {self._seq}, "
+                                   f"{self.retries} tries): {said}")
         raise WorldUnavailable(f"the world did not answer {op!r} (seq {self._seq}) within "
                                f"{self.retries} x {self.query_timeout_s:.0f} s")

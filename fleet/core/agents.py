@@ -421,6 +421,8 @@ class DynaAgent(AgentBase):
         #: Where teammates were seen last (their messages' cells), while the goal is unknown.
         self.mates = np.full(SPREAD_MEMORY, -1, dtype=np.int64)
         self._near_cache: dict[int, np.ndarray] = {}
+        #: Every cell's row and column (flat order), for the Manhattan distances.
+        self._rows_cols = np.divmod(np.arange(n_cells), shape[1])
         self._actor = kernels.ACTOR_PAPER if config.actor == "paper" else kernels.ACTOR_BOUNDED
         self._separate = config.symmetric and config.directions == "separate"
         self._sweep = config.planner == "prioritized"
@@ -496,7 +498,7 @@ class DynaAgent(AgentBase):
 
     def _manhattan(self, cell: int) -> np.ndarray:
         """The Manhattan distance of every cell to ``cell`` (flat indices)."""
-        rows, cols = np.divmod(np.arange(self.n_cells), self.cols)
+        rows, cols = self._rows_cols
         return np.abs(rows - cell // self.cols) + np.abs(cols - cell % self.cols)
 
     def _policy_action(self) -> int:

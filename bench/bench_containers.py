@@ -260,7 +260,7 @@ def _fleet_section(out: Markdown, agents: int, trials: int, seed: int) -> None:
     out(f"## {agents} agents: fleet real steps per second")
     out("")
     c = container_fleet_rate(agents, trials, seed)
-    h = fleet_rate(agents, trials, seed)
+    h = fleet_rate(agents, trials, seed, step_link="router")  # containers: router
     h["steps_per_s"] = (h["steps"] - h["steps_at_start"]) / h["wall_s"]
     out("Counted from the moment every agent has reported progress (the start-up, shown apart, "
         "is staggered: the first agents are stepping while the last start) to the last exit; "

@@ -17,6 +17,7 @@ import tempfile
 import time
 import uuid
 from importlib.metadata import version
+from math import nan
 from pathlib import Path
 
 import zenoh
@@ -25,6 +26,7 @@ from bench.machine import describe
 from bench.step_rtt import measure, summary
 from central.defaults import JOURNAL_SYNCS
 from fleet.apps import runner
+from fleet.apps.run_config import StepLinkKind
 from fleet.core.learner import PRESETS
 from fleet.core.maze import parse_maze
 from fleet.core.sim import run_fleet
@@ -49,39 +51,47 @@ SSSSSSSSSSSSSSSS
 
 def step_round_trip(samples: int, router: str | None = None,
                     zenoh_config: Path | None = None,
-                    journal_sync: Sync = "record") -> dict[str, float]:
-    """Median and p99 of StepRequest -> StepReply through a router to a central process
-    (``router``: the embedded router's endpoint, e.g. ``tls/localhost:PORT`` with a
-    ``zenoh_config`` holding the certificates)."""
+                    journal_sync: Sync = "record", step_link: StepLinkKind = "router"
+                    ) -> dict[str, float]:
+    """Median and p99 of StepRequest -> StepReply from a client process to a central process:
+    through the run's router (``router``: its endpoint, e.g. ``tls/localhost:PORT`` with a
+    ``zenoh_config`` holding the certificates), or with ``step_link="direct"`` to central's own
+    listening session (DESIGN §8 "The direct step link")."""
     with tempfile.TemporaryDirectory() as tmp:
         maze_file = Path(tmp) / "bench.maze"
         maze_file.write_text(BENCH_MAZE)
         cfg = runner.RunConfig(maze=maze_file, agents=1, trials=1, out=Path(tmp) / "out",
                                progress=False, fleet=f"b{uuid.uuid4().hex[:8]}", router=router,
-                               zenoh_config=zenoh_config, journal_sync=journal_sync)
+                               zenoh_config=zenoh_config, journal_sync=journal_sync,
+                               step_link=step_link)
         fleet = runner.Fleet(cfg)
         try:
             fleet.open()
             fleet.start_central()
             if not fleet.wait_central(30):
                 raise RuntimeError("central did not come up")
-            with zenoh.open(client_config([fleet.endpoint], zenoh_config)) as client:
+            to = fleet.step_endpoint if step_link == "direct" else fleet.endpoint
+            assert to is not None
+            with zenoh.open(client_config([to], zenoh_config)) as client:
                 times = measure(client, cfg.fleet, samples)
         finally:
             fleet.close()
     return summary(times)
 
 
-def fleet_rate(agents: int, trials: int, seed: int,
-               journal_sync: Sync = "record") -> dict[str, float]:
-    """Real steps per second of the distributed fleet, from the moment every agent is stepping."""
+def fleet_rate(agents: int, trials: int, seed: int, journal_sync: Sync = "record",
+               step_link: StepLinkKind = "direct") -> dict[str, float]:
+    """Real steps per second of the distributed fleet: ``steps_per_s`` while the agents step
+    (from the first agent's first answered step to the last agent's last, each agent's own
+    clock: start-up and exit left out), ``wall_steps_per_s`` from the moment every agent is
+    stepping to the last exit."""
     with tempfile.TemporaryDirectory() as tmp:
         maze_file = Path(tmp) / "bench.maze"
         maze_file.write_text(BENCH_MAZE)
         cfg = runner.RunConfig(maze=maze_file, agents=agents, trials=trials,
                                out=Path(tmp) / "out", seed=seed, progress=False,
                                checkpoint_every=0, fleet=f"b{uuid.uuid4().hex[:8]}",
-                               journal_sync=journal_sync)
+                               journal_sync=journal_sync, step_link=step_link)
         fleet = runner.Fleet(cfg)
         try:
             t_launch = time.monotonic()
@@ -105,10 +115,14 @@ def fleet_rate(agents: int, trials: int, seed: int,
         executed = sum(int(a["executed"]) for a in st.agents.values()) if st else -1
         syncs = int(st.counters.get("journal_syncs", 0)) if st else 0
         records = int(st.counters.get("journal_records", 0)) if st else 0
+        spans = [r["stepping"] for r in results if r and len(r.get("stepping", [])) == 2]
+        stepping = max(b for _, b in spans) - min(a for a, _ in spans) if spans else nan
+        direct = sum(int(r["counters"].get("step_direct", 0)) for r in results if r)
     return {"steps": steps, "requests": requests, "executed": executed, "wall_s": t1 - t0,
-            "startup_s": t0 - t_launch, "steps_per_s": steps / (t1 - t0),
-            "steps_at_start": before,
-            "records_per_sync": records / syncs if syncs else float("nan")}
+            "startup_s": t0 - t_launch, "wall_steps_per_s": steps / (t1 - t0),
+            "stepping_s": stepping, "steps_per_s": steps / stepping if stepping > 0 else nan,
+            "steps_at_start": before, "direct_share": direct / requests if requests else nan,
+            "records_per_sync": records / syncs if syncs else nan}
 
 
 def sim_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
@@ -121,7 +135,7 @@ def sim_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
     return {"steps": steps, "wall_s": dt, "steps_per_s": steps / dt}
 
 
-Row = tuple[str, int, dict[str, float], dict[str, float]]
+Row = tuple[str, str, int, dict[str, float], dict[str, float]]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -134,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
                    "1,2,4,8,16; --quick: 1,2)")
     p.add_argument("--journal-sync", default="record", help="central's journal sync modes, "
                    "e.g. record,flush (default record)")
+    p.add_argument("--step-link", default="direct", help="how the steps reach central, e.g. "
+                   "direct,router (default direct: dynafleet run's)")
     a = p.parse_args(argv)
     counts = ([int(n) for n in a.agents.split(",")] if a.agents else
               [1, 2] if a.quick else [1, 2, 4, 8, 16])
@@ -141,24 +157,32 @@ def main(argv: list[str] | None = None) -> int:
     for sync in syncs:
         if sync not in JOURNAL_SYNCS:
             p.error(f"--journal-sync {sync!r}: one of {', '.join(JOURNAL_SYNCS)}")
+    links = a.step_link.split(",")
+    for link in links:
+        if link not in ("direct", "router"):
+            p.error(f"--step-link {link!r}: direct or router")
     samples = 500 if a.quick else a.samples
     trials = 2 if a.quick else a.trials
-    rts: dict[str, dict[str, float]] = {}
+    rts: dict[tuple[str, str], dict[str, float]] = {}
     for sync in syncs:
-        rt = rts[sync] = step_round_trip(samples, journal_sync=sync)  # type: ignore[arg-type]
-        print(f"step round trip, journal {sync}: median {rt['median_ms']:.3f} ms, p99 "
-              f"{rt['p99_ms']:.3f} ms ({rt['n']} samples)", flush=True)
+        for link in links:
+            rt = rts[sync, link] = step_round_trip(samples, journal_sync=sync,  # type: ignore
+                                                   step_link=link)  # type: ignore[arg-type]
+            print(f"step round trip, journal {sync}, {link}: median {rt['median_ms']:.3f} ms, "
+                  f"p99 {rt['p99_ms']:.3f} ms ({rt['n']} samples)", flush=True)
     rows: list[Row] = []
     for n in counts:
         s = sim_rate(n, trials, a.seed)
         for sync in syncs:
-            f = fleet_rate(n, trials, a.seed, sync)  # type: ignore[arg-type]
-            rows.append((sync, n, f, s))
-            print(f"{n:2d} agents, journal {sync}: fleet {f['steps_per_s']:8.0f} real steps/s "
-                  f"({f['steps']} steps in {f['wall_s']:.2f} s, start-up "
-                  f"{f['startup_s']:.1f} s); run_fleet {s['steps_per_s']:8.0f} steps/s: "
-                  f"{s['steps_per_s'] / f['steps_per_s']:.1f}x the fleet's; journal records "
-                  f"per sync {f['records_per_sync']:.1f}", flush=True)
+            for link in links:
+                f = fleet_rate(n, trials, a.seed, sync, link)  # type: ignore[arg-type]
+                rows.append((sync, link, n, f, s))
+                print(f"{n:2d} agents, journal {sync}, {link}: fleet {f['steps_per_s']:6.0f} "
+                      f"real steps/s while stepping ({f['steps']} steps in "
+                      f"{f['stepping_s']:.2f} s; {f['wall_steps_per_s']:.0f}/s to the last "
+                      f"exit, start-up {f['startup_s']:.1f} s); run_fleet "
+                      f"{s['steps_per_s']:6.0f} steps/s: {s['steps_per_s'] / f['steps_per_s']:.1f}"
+                      f"x the fleet's; records per sync {f['records_per_sync']:.1f}", flush=True)
     if a.quick:
         return 0
     OUT.write_text("\n".join(report(rts, rows, samples, trials, a.seed)), encoding="utf-8")
@@ -166,11 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def report(rts: dict[str, dict[str, float]], rows: list[Row], samples: int,
+def report(rts: dict[tuple[str, str], dict[str, float]], rows: list[Row], samples: int,
            trials: int, seed: int) -> list[str]:
-    """bench/FLEET_RESULTS.md's lines: the round trip per journal sync mode (``rts``), and per
-    mode and fleet size (``rows``: sync, agents, the fleet's rate, run_fleet's) the real steps
-    per second."""
+    """bench/FLEET_RESULTS.md's lines: the round trip per journal sync mode and step link
+    (``rts``), and per mode, link and fleet size (``rows``: sync, link, agents, the fleet's rate,
+    run_fleet's) the real steps per second."""
     lines = [
         "# Distributed fleet benchmark", "",
         "Command: `.venv/bin/python -m bench.bench_fleet` "
@@ -178,34 +202,37 @@ def report(rts: dict[str, dict[str, float]], rows: list[Row], samples: int,
         "planning 100, grid executor, no loss).", "",
         f"Machine: {describe()}; eclipse-zenoh {_zenoh_version()}; load average "
         f"{os.getloadavg()[0]:.1f} at the end.", "",
-        "## Step round trip agent -> router -> central -> router -> agent", "",
-        "A client process's `StepRequest` query through the embedded Python router to the central "
-        "process (grid executor, exactly-once journal on, with its sync mode) and back, msgpack "
-        "encode/decode and validation "
-        "included; the first 10 % of samples are dropped as warm-up.", "",
-        "| journal sync | samples | median | p99 | mean | target (flush) |",
-        "|---|---|---|---|---|---|",
+        "## Step round trip agent -> central -> agent", "",
+        "A client process's `StepRequest` query to the central process (grid executor, "
+        "exactly-once journal on, with its sync mode) and back, msgpack encode/decode and "
+        "validation included: `router` through the run's embedded router, `direct` to "
+        "central's own listening session (DESIGN §8); the first 10 % of samples are dropped as "
+        "warm-up.", "",
+        "| journal sync | step link | samples | median | p99 | mean | target (flush) |",
+        "|---|---|---|---|---|---|---|",
     ]
-    for sync, rt in rts.items():
+    for (sync, link), rt in rts.items():
         met = rt["median_ms"] <= 0.3 and rt["p99_ms"] <= 2.0
-        lines.append(f"| {sync} | {rt['n']} | {rt['median_ms']:.3f} ms | {rt['p99_ms']:.3f} ms "
-                     f"| {rt['mean_ms']:.3f} ms | median <= 0.3 ms, p99 <= 2 ms: "
-                     f"{'met' if met else 'missed'} |")
+        lines.append(f"| {sync} | {link} | {rt['n']} | {rt['median_ms']:.3f} ms | "
+                     f"{rt['p99_ms']:.3f} ms | {rt['mean_ms']:.3f} ms | median <= 0.3 ms, "
+                     f"p99 <= 2 ms: {'met' if met else 'missed'} |")
     lines += [
         "",
         "## Real steps per second", "",
-        "Distributed: N agent processes + central + router on this machine, counted from the "
-        "moment every agent is stepping to the last exit (start-up shown apart). `run_fleet`: "
-        "the in-process simulator, same maze, agents, trials, seed, in the same benchmark run. "
-        "Each agent also makes 100 hypothetical steps after every real step in both.", "",
-        "| journal sync | agents | fleet real steps | fleet wall | fleet steps/s | start-up | "
-        "records per sync | run_fleet steps | run_fleet steps/s | ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "Distributed: N agent processes + central + router on this machine. `steps/s` counts "
+        "while the fleet steps: from the first agent's first answered step to the last agent's "
+        "last (each agent's own record); `to exit` from the moment every agent is stepping to "
+        "the last exit (start-up shown apart). `run_fleet`: the in-process simulator, same "
+        "maze, agents, trials, seed, in the same benchmark run. Each agent also makes 100 "
+        "hypothetical steps after every real step in both.", "",
+        "| journal sync | step link | agents | fleet real steps | stepping | steps/s | to exit "
+        "| start-up | records per sync | run_fleet steps/s | ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for sync, n, f, s in rows:
-        lines.append(f"| {sync} | {n} | {f['steps']} | {f['wall_s']:.2f} s | "
-                     f"{f['steps_per_s']:.0f} | {f['startup_s']:.1f} s | "
-                     f"{f['records_per_sync']:.1f} | {s['steps']} | "
+    for sync, link, n, f, s in rows:
+        lines.append(f"| {sync} | {link} | {n} | {f['steps']} | {f['stepping_s']:.2f} s | "
+                     f"{f['steps_per_s']:.0f} | {f['wall_steps_per_s']:.0f} | "
+                     f"{f['startup_s']:.1f} s | {f['records_per_sync']:.1f} | "
                      f"{s['steps_per_s']:.0f} | {s['steps_per_s'] / f['steps_per_s']:.1f}x |")
     lines += ["", "The step counts differ because the distributed agents are asynchronous (they "
               "meet each other in other places than in lock-step rounds). Where a real step's "

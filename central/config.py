@@ -16,7 +16,7 @@ from fleet.core.learner import PRESETS, Preset
 from fleet.core.traffic import TrafficChoice, TrafficMode, check_traffic_choice, resolve_traffic
 from fleet.radio.serial_port import check_link
 from fleet.store.journal import Sync
-from fleet.wire.session import NetConfig
+from fleet.wire.session import NetConfig, check_endpoint
 
 Executor = Literal["grid", "physical"]
 
@@ -99,6 +99,10 @@ class CentralConfig:
     WebSocket server, read-only), e.g. 127.0.0.1:8765."""
     foxglove_remote: bool = False
     """Allow --foxglove on a non-loopback address."""
+    step_listen: str | None = None
+    """An endpoint (tcp/HOST:PORT) where central also answers the agents' step, hello and leave
+    queries itself, one hop shorter than through the router (DESIGN §8 "The direct step
+    link"); an agent given it as --step-connect uses it and falls back to its router."""
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -123,6 +127,8 @@ class CentralConfig:
                                  "--executor physical")
         if self.record_images not in ("png", "jpeg"):
             raise ValueError(f"record_images must be png or jpeg, got {self.record_images!r}")
+        if self.step_listen is not None:
+            check_endpoint(self.step_listen)
         lo, hi = defaults.GRACE_RANGE_S
         if not lo <= self.grace_s <= hi:
             raise ValueError(f"grace_s must be in [{lo:g}, {hi:g}], got {self.grace_s}")

@@ -40,7 +40,9 @@ from fleet.wire.session import (
     CLOSE_TIMEOUT_S,
     OpenStopped,
     RouterUnreachable,
+    close_quietly,
     exit_watchdog,
+    open_step_listener,
     stop_on_signals,
 )
 
@@ -179,6 +181,7 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
         return 2
     except OpenStopped:
         return 0
+    direct = None
     try:
         with session:
             run = grid if grid is not None else _physical_run(config, session, port)
@@ -186,20 +189,25 @@ def main(config: CentralConfig, stop: threading.Event | None = None,
                 return 2
             service = StepService(run.executor, run.agents, config.journal,
                                   config.journal_sync)
-            rc = _serve(config, session, service, run, stop, attach)
+            if config.step_listen is not None:
+                direct = open_step_listener(config.step_listen, config.net.zenoh_config,
+                                            config.net.lease_ms)
+            rc = _serve(config, session, service, run, stop, attach, direct)
             if install_signals:  # journal and status are on disk: never hang in close
                 exit_watchdog(rc, CLOSE_TIMEOUT_S)
     finally:
         if service is not None:
             service.close()
+        close_quietly(direct)
     return rc
 
 
 def _serve(config: CentralConfig, session: Any, service: StepService, run: Run,
-           stop: threading.Event, attach: Attach | None) -> int:
-    """Answer the fleet until ``stop``; then the status, the journal, the figures."""
+           stop: threading.Event, attach: Attach | None, direct: Any = None) -> int:
+    """Answer the fleet until ``stop`` (``direct``: the direct step link's session, or None);
+    then the status, the journal, the figures."""
     service.gate.on_fault = lambda why: stop.set()  # a failed journal grants nothing more
-    node = CentralNode(session, config.net.fleet, service, config.grace_s)
+    node = CentralNode(session, config.net.fleet, service, config.grace_s, direct)
     ext = attach(session, service) if attach is not None else None
     run.start(session, service, None if ext is None else ext.camera_sink)
     try:

@@ -1,7 +1,8 @@
 """The zenoh side of central: queryables, subscribers and the liveliness monitor (DESIGN §8, §10).
 
 :class:`CentralNode` answers the fleet's ``central/step|hello|leave/K`` and ``central/status``
-queries through the :class:`central.service.StepService`, records every agent's progress, and
+queries through the :class:`central.service.StepService` (the first three also on the direct
+step link's session, when central has one: DESIGN §8), records every agent's progress, and
 watches the agents' liveliness tokens: an agent whose token has been gone for the grace period is
 taken off the floor (its cell is freed). With a physical executor it also answers the fleet's
 emergency-stop key. Every received message is validated (:mod:`fleet.wire.messages`); a bad one
@@ -40,7 +41,7 @@ class CentralNode:
     """Central's queryables and monitor on an open session, for fleet ``fleet``."""
 
     def __init__(self, session: Any, fleet: str, service: StepService,
-                 grace_s: float) -> None:
+                 grace_s: float, direct: Any = None) -> None:
         self._zenoh = zenoh
         self.session = session
         self.service = service
@@ -63,6 +64,12 @@ class CentralNode:
             session.liveliness().declare_subscriber(m.key_alive_agent(f), self._on_alive,
                                                     history=True),
         ]
+        if direct is not None:  # the direct step link: the same three queries, one hop less
+            self._decls += [
+                direct.declare_queryable(m.key_step(f), self._guard(self._on_step)),
+                direct.declare_queryable(m.key_hello(f), self._guard(self._on_hello)),
+                direct.declare_queryable(m.key_leave(f), self._guard(self._on_leave)),
+            ]
         if service.timed is not None:  # an executor that can hold its robots
             self._decls.append(session.declare_queryable(m.key_estop(f),
                                                          self._guard(self._on_estop)))

@@ -12,7 +12,7 @@ from pathlib import Path
 from fleet.core.driver import DriveLimits
 from fleet.core.learner import LearnerConfig
 from fleet.wire import messages as m
-from fleet.wire.session import LossSpec, NetConfig
+from fleet.wire.session import LossSpec, NetConfig, check_endpoint
 
 #: Seconds an agent waits for central's answer to one step query before it asks again (the
 #: same seq: exactly once): central answers a grid step at once, and holds a physical one until
@@ -58,6 +58,12 @@ class AgentConfig:
     experiment's tables/*.npz format (for dynafleet plot)."""
     limits: DriveLimits = field(default_factory=DriveLimits)
     """When a leg is given up as unfinished."""
+    step_connect: tuple[str, ...] = ()
+    """Central's own step endpoint (its --step-listen): the steps go there directly while it is
+    connected, else through the router (DESIGN §8 "The direct step link")."""
+    step_spin_us: int = 0
+    """Wait for a step's reply awake for up to this long, microseconds, before sleeping (a
+    sleeping thread is woken late; costs CPU while it waits: DESIGN §8)."""
     step_timeout_s: float = STEP_TIMEOUT_S["grid"]
     """Seconds to wait for central's answer to one step query (:data:`STEP_TIMEOUT_S`)."""
     backoff_min_s: float = 0.001
@@ -85,6 +91,10 @@ class AgentConfig:
             raise ValueError("a distributed agent walks back to its start (symmetric learning); "
                              "being put back on the start by hand exists in dynafleet experiment "
                              "and in seed2's mode only")
+        if not 0 <= self.step_spin_us <= 1_000_000:
+            raise ValueError(f"step_spin_us must be in 0..1000000, got {self.step_spin_us}")
+        for e in self.step_connect:
+            check_endpoint(e)
         for name in ("step_timeout_s", "backoff_min_s", "backoff_max_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")

@@ -20,30 +20,28 @@ time: decide -> central answers the step -> observe -> publish -> merge what arr
 
 from __future__ import annotations
 
-import json
 import random
 import sys
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import asdict
 from typing import Any
 
 import zenoh
 
 from fleet.agent.config import AgentConfig
 from fleet.agent.leg_log import LegLog, leg_log_path, read_legs
+from fleet.agent.result import write_result
 from fleet.agent.resume import check_state, check_tables_finite
 from fleet.agent.shed import Shedder
 from fleet.agent.step_client import ZenohStepClient
+from fleet.agent.step_link import StepLink
 from fleet.core.agents import Agent, make_agent
 from fleet.core.driver import Driver, StepResult
 from fleet.core.grid import on_grid, step_cell
 from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
 from fleet.store.checkpoint import load_checkpoint, write_checkpoint
-from fleet.store.files import write_atomically
-from fleet.store.tables import write_agent_tables
 from fleet.wire import messages as m
 from fleet.wire import view_messages as vm
 from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
@@ -53,6 +51,11 @@ EXIT_OK, EXIT_STOPPED, EXIT_UNFINISHED = 0, 3, 4
 #: Messages taken from the inbox in one round at most (the rest waits for the next round): a
 #: flood never keeps the agent from its next real step or from seeing SIGTERM.
 DRAIN_PER_ROUND = 2000
+#: The process's own counters (in its progress and result), besides the step link's.
+COUNTERS = ("step_requests", "step_retries", "step_requests_lost", "step_replies_lost",
+            "step_timeouts", "step_refusals", "paused", "idle_planning_updates", "coop_sent",
+            "coop_lost", "coop_received", "coop_applied", "resumed_from_seq", "resyncs",
+            "checkpoint_failures", "leg_log_failures", "coop_bytes_sent", "coop_bytes_received")
 
 
 def read_resume_state(config: AgentConfig) -> dict[str, Any] | None:
@@ -88,13 +91,7 @@ class AgentNode:
         #: The finished legs' counters, appended as they end (None: kept in the learner).
         self.leg_log = None if config.result is None else LegLog(leg_log_path(config.result))
         self._legs_before: dict[str, int] = {}
-        self.counters: dict[str, int] = {
-            "step_requests": 0, "step_retries": 0, "step_requests_lost": 0,
-            "step_replies_lost": 0, "step_timeouts": 0, "step_refusals": 0, "paused": 0,
-            "idle_planning_updates": 0, "coop_sent": 0, "coop_lost": 0, "coop_received": 0,
-            "coop_applied": 0, "resumed_from_seq": -1, "resyncs": 0, "checkpoint_failures": 0,
-            "leg_log_failures": 0, "coop_bytes_sent": 0, "coop_bytes_received": 0,
-        }
+        self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0) | {"resumed_from_seq": -1}
         self._said_at = -1e9
         self.learner: Agent | None = None
         self.driver: Driver | None = None
@@ -110,8 +107,11 @@ class AgentNode:
         self.value_link = LossyLink(
             lambda b: self._put(m.key_value(self.fleet, self.id), b), config.coop_loss,
             loss_rng(config.seed, config.run, config.agent_id, CHANNEL_VALUE))
+        #: Where the step queries go: central's direct step link when it is up (DESIGN §8).
+        self.steps = StepLink(session, config.net, config.step_connect, self.stop,
+                              self.counters, config.step_spin_us)
         self.client = ZenohStepClient(
-            session, self.fleet, self.id, timeout_s=config.step_timeout_s,
+            self.steps, self.fleet, self.id, timeout_s=config.step_timeout_s,
             backoff_min_s=config.backoff_min_s, backoff_max_s=config.backoff_max_s,
             link=self.step_link,
             backoff_rng=random.Random(config.seed * 1_000_003 + config.agent_id),
@@ -133,6 +133,9 @@ class AgentNode:
         self.view_off = False
         """Set once the grid turned out too large for the live view's tables."""
         self._since_ckpt = 0
+        #: time.monotonic() of this process's first and last answered real step (the result
+        #: file's ``stepping``: a fleet's rate while it steps, start-up and exit left out).
+        self.stepping: list[float] = []
 
     def use_learner(self, learner: Agent, agents: int) -> None:
         """Run ``learner`` in a fleet of ``agents`` on a grid of the learner's shape (:meth:`join`
@@ -198,6 +201,7 @@ class AgentNode:
             ckpt = read_resume_state(self.config)
         ck_seq = int(ckpt["seq"]) if ckpt else 0
         ck_cell = self._ckpt_cell(ckpt) if ckpt else (-1, -1)
+        self.steps.start()
         assign = self.client.hello(ck_seq, ckpt is not None, ck_cell)
         if assign is None:
             return False
@@ -423,6 +427,11 @@ class AgentNode:
     def _after_result(self, k: int, r: StepResult, stats: LegStats) -> None:
         if r.refused:
             return
+        now = time.monotonic()
+        if self.stepping:
+            self.stepping[1] = now
+        else:
+            self.stepping = [now, now]
         self._since_ckpt += 1
         if stats is not self._learner().leg:  # the step ended a leg
             self._log_legs()
@@ -459,33 +468,8 @@ class AgentNode:
         return EXIT_OK if done else EXIT_STOPPED
 
     def write_result(self, unfinished: bool) -> None:
-        if self.config.result is None or self.learner is None:
-            return
-        a = self.learner
-        legs = self.finished_legs()[:self.config.trials]
-        if unfinished:
-            legs.append(a.leg.counts())
-        out = {"agent": self.id, "legs": legs, "legs_done": a.legs_done,
-               "finished": a.legs_done >= self.config.trials, "unfinished": unfinished,
-               "seq": self.seq, "counters": self.all_counters(),
-               "rejections": self.rejections.snapshot(),
-               "links": {"step": self.step_link.counters(),
-                         "discovery": self.disc_link.counters(),
-                         "value": self.value_link.counters()},
-               "learner": asdict(self.config.learner)}
-        data = json.dumps(out, indent=1).encode()
-        try:
-            write_atomically(self.config.result, lambda tmp: tmp.write_bytes(data), sync=False)
-            self.write_tables()
-        except OSError as exc:
-            self._say(f"agent {self.id}: results not written into {self.config.result.parent} "
-                      f"({exc.strerror or exc}); the checkpoint holds them")
-
-    def write_tables(self) -> None:
-        if self.config.tables is None or self.learner is None:
-            return
-
-        write_agent_tables(self.config.tables, self.learner)
+        """The result file and the final tables (:func:`fleet.agent.result.write_result`)."""
+        write_result(self, unfinished)
 
     def close(self) -> None:
         for link in (self.disc_link, self.value_link):
@@ -493,3 +477,4 @@ class AgentNode:
         if self.leg_log is not None:
             self.leg_log.close()
         undeclare_all(*self._decls, self._token)
+        self.steps.close()

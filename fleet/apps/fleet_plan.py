@@ -43,6 +43,8 @@ class FleetPlan:
         self.restarts: list[dict[str, Any]] = []
         #: Why the run was given up (a one-line reason), or None.
         self.failure: str | None = None
+        #: Central's direct step link (DESIGN §8), or None: every step through the router.
+        self.step_endpoint: str | None = None
 
     # -- files and the children's configurations -------------------------------------------
     def path(self, name: str) -> Path:
@@ -106,7 +108,8 @@ class FleetPlan:
             record=self.path("camera") if physical else None,
             record_stream=physical and c.record, record_images=c.record_images,
             record_run=self.path("config") / "run.json" if physical and c.record else None,
-            foxglove=c.foxglove if physical else None, foxglove_remote=c.foxglove_remote)
+            foxglove=c.foxglove if physical else None, foxglove_remote=c.foxglove_remote,
+            step_listen=self.step_endpoint)
 
     def agent_config(self, k: int, resume: bool = False) -> AgentConfig:
         c = self.config
@@ -119,7 +122,8 @@ class FleetPlan:
             checkpoint_every=c.checkpoint_every, resume=resume, result=self.result_path(k),
             tables=self.path("tables") / f"{slug(self.label)}_agent{k}.npz",
             limits=DriveLimits(max_decisions_per_leg=c.max_decisions_per_leg),
-            step_timeout_s=timeout)
+            step_timeout_s=timeout, step_spin_us=c.spin_us(),
+            step_connect=() if self.step_endpoint is None else (self.step_endpoint,))
 
     def _args(self, command: str, config: Any, name: str) -> list[str]:
         """``COMMAND --config OUT/config/NAME.json``: the child gets its configuration whole."""

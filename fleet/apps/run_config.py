@@ -7,6 +7,7 @@ them; :class:`fleet.apps.supervisor.Fleet` turns it into each child's whole conf
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
@@ -29,6 +30,10 @@ from simworld.process import WorldConfig
 MAX_TRIALS = 1_000_000
 #: The longest a run or a step query may be given, seconds (a week).
 MAX_TIMEOUT_S = 7 * 86400.0
+#: An agent's wait awake for a step's reply by default, microseconds (RunConfig.spin_us).
+SPIN_US = 1000
+#: How the agents' steps reach central (:attr:`RunConfig.step_link`).
+StepLinkKind = Literal["direct", "router"]
 
 
 @dataclass(frozen=True)
@@ -72,6 +77,14 @@ class RunConfig:
     pibt (pushes need two requests in one round, which only `dynafleet experiment`'s
     simulator has: central answers each step on its own and keeps the reservations), or
     auto: reservations with the default preset, none with paper and v1."""
+    step_link: StepLinkKind = "direct"
+    """How the agents' steps reach central: direct (central also listens on a loopback port of
+    its own and the steps go there, through the router while that is down: DESIGN §8) or
+    router (every query through the router). --secure always uses the router."""
+    step_spin_us: int | None = None
+    """Agents wait for a step's reply awake for up to this long, microseconds, before they sleep
+    (DESIGN §8); default: 1000 when the agents leave a core free (fewer agents than cores),
+    else 0."""
     zenoh_config: Path | None = None
     """A zenoh JSON5 file every process merges (credentials, TLS, access control)."""
     router: str | None = None
@@ -163,6 +176,10 @@ class RunConfig:
             raise ValueError(f"step loss must be a probability in [0, 1), got {self.step_loss}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.step_link not in ("direct", "router"):
+            raise ValueError(f"step_link must be direct or router, got {self.step_link!r}")
+        if self.step_spin_us is not None and not 0 <= self.step_spin_us <= 1_000_000:
+            raise ValueError(f"step_spin_us must be in 0..1000000, got {self.step_spin_us}")
         if self.external_router and self.router is None:
             raise ValueError("an external router needs --router ENDPOINT")
         if self.router is not None:
@@ -191,6 +208,13 @@ class RunConfig:
         zc = self.zenoh_config
         return replace(self, maze=(base / self.maze).resolve(), out=(base / self.out).resolve(),
                        zenoh_config=None if zc is None else (base / zc).resolve())
+
+    def spin_us(self) -> int:
+        """The agents' step_spin_us: the one given, else :data:`SPIN_US` when there are fewer
+        agents than cores (a spinning agent then takes no core another process needs)."""
+        if self.step_spin_us is not None:
+            return self.step_spin_us
+        return SPIN_US if self.agents < (os.cpu_count() or 1) else 0
 
     def learner(self) -> LearnerConfig:
         """The agents' learner: the preset with this run's changes."""

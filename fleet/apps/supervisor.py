@@ -62,6 +62,8 @@ class Fleet(FleetPlan):
         if config.secure and config.router is None:
             endpoint = "tls/" + endpoint.partition("/")[2]
         super().__init__(config, endpoint)
+        if config.step_link == "direct" and not config.secure:
+            self.step_endpoint = tcp_endpoint(free_port())  # the children are on this machine
         #: The children run where the user ran ``dynafleet run`` (paths in a user's zenoh
         #: config resolve as they would for the runner itself).
         self.cwd = Path.cwd()

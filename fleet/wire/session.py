@@ -394,6 +394,32 @@ def open_session(conf: Any, who: str, endpoints: tuple[str, ...] | list[str], wa
     return box["session"]
 
 
+def open_step_listener(endpoint: str, config_file: str | Path | None = None,
+                       lease_ms: int | None = None, who: str = "central") -> Any | None:
+    """Central's direct step link (DESIGN §8 "The direct step link"): a session of its own in
+    router mode that listens on ``endpoint`` and links to nothing, for the agents' step queries
+    only. None, said on stderr, when it cannot listen (the port is taken): the agents' step
+    sessions then reach central through their router, as without it."""
+    try:
+        session = zenoh.open(router_config([check_endpoint(endpoint)], config_file, lease_ms))
+    except Exception as exc:  # zenoh's ZError: the address is in use or not ours
+        print(f"{who}: cannot listen on {endpoint} for steps ({_one_line(exc)}); the steps "
+              f"come through the router", file=sys.stderr, flush=True)
+        return None
+    print(f"{who}: answering steps directly on {endpoint}", flush=True)
+    return session
+
+
+def close_quietly(session: Any | None) -> None:
+    """Close a session that may be None or broken (shutdown never raises)."""
+    if session is None:
+        return
+    try:
+        session.close()
+    except Exception:  # best effort at shutdown
+        pass
+
+
 def stop_on_signals(stop: threading.Event | None = None, install: bool = True
                     ) -> threading.Event:
     """The event a process's main loop watches; SIGTERM and SIGINT set it when ``install``.

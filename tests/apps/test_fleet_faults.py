@@ -182,8 +182,13 @@ def test_fleet_stops_when_the_runner_is_killed(tmp_path: Path) -> None:
 def test_central_restarted_without_its_journal_agents_converge(
         make_fleet: Callable[..., runner.Fleet]) -> None:
     """Central comes back knowing nothing (its journal gone). The agents are
-    refused as unknown, say hello again with their last seq and cell, central checks and takes
-    the claims, and the fleet finishes; the new central executes every step once."""
+    refused as unknown, say hello again with their last seq and cell, central checks the claims
+    and takes them, and the fleet finishes; the new central executes every step once.
+
+    One claim may be refused: with the direct step link each agent's replies have a connection
+    of their own, so the kill can lose agent A's last reply (A claims the cell it left) and
+    deliver B's later one (B moved into that cell): the first claim of that cell wins, the other
+    agent takes central's record (its start), and the fleet still converges (DESIGN §8)."""
     fleet = make_fleet(agents=2, trials=8, seed=6)
     fleet.start()
     wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
@@ -198,13 +203,15 @@ def test_central_restarted_without_its_journal_agents_converge(
     assert fleet.wait_agents(150) == {0: 0, 1: 0}
     st = fleet.status()
     assert st is not None and st.counters["journal_replayed"] == 0
-    assert st.counters.get("claims_accepted", 0) == len(running)
+    accepted = st.counters.get("claims_accepted", 0)
+    assert accepted >= 1
+    assert accepted + st.counters.get("claims_refused", 0) == len(running)
     for r in results(fleet):
         if r["agent"] not in running:
             continue
         rec = st.agents[r["agent"]]
         assert rec["last_seq"] == r["seq"] and r["counters"]["resyncs"] >= 1
-        assert rec["executed"] < r["seq"]  # the old central's steps are not in this record
+        assert rec["executed"] <= r["seq"]  # the old central's steps are not in this record
     assert "is not on record: its claim" in (fleet.config.out / "central.log").read_text()
 
 

@@ -348,8 +348,10 @@ def test_forged_step_replies_on_an_open_router_do_not_stall_the_fleet(tmp_path: 
     asks central again (hello), agrees with it and finishes; every step executed once."""
     import time
 
+    # Steps through the router: the direct step link (DESIGN §8) never asks the router, so
+    # the forger would never be asked either.
     cfg = runner.RunConfig(maze=MAZE, agents=2, trials=6, out=tmp_path / "out", seed=9,
-                           progress=False, fleet=f"h{uuid.uuid4().hex[:8]}")
+                           progress=False, fleet=f"h{uuid.uuid4().hex[:8]}", step_link="router")
     fleet = runner.Fleet(cfg)
     try:
         fleet.start()

@@ -1,0 +1,137 @@
+"""Which session an agent's step queries go on: the direct step link (DESIGN §8).
+
+Central can answer the step, hello and leave queries on a listening session of its own
+(``dynafleet central --step-listen ENDPOINT``), one hop shorter than through the router. An agent
+given that endpoint (``--step-connect``) opens a second client session to it, in the background,
+and sends its queries there while that session is connected to central; otherwise, and whenever a
+query there goes unanswered, on its own session through the router, as without it. So the direct
+link only ever makes a step faster: central gone, restarted on another port, or never listening,
+the steps still come through the router, and the next check of the direct session (every
+``CHECK_S``) takes it back once it is connected again (zenoh's client reconnects by itself).
+
+With ``spin_us`` the agent waits for a reply awake (polling, yielding the CPU to any other
+runnable process) for up to that long before it sleeps: a sleeping thread is woken late.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import zenoh
+
+from fleet.wire.session import NetConfig, client_config, close_quietly
+
+#: Seconds between two looks at whether the direct session is connected (a call into zenoh:
+#: cheap, but not free on every step), and the pause after a query there went unanswered.
+CHECK_S = 0.5
+#: How long one attempt to open the direct session waits for central, ms; attempts repeat
+#: every ``RETRY_S`` until one succeeds or the agent stops.
+OPEN_TIMEOUT_MS = 2000
+RETRY_S = 2.0
+
+
+class StepLink:
+    """A ``get`` for step queries: on the direct session when it is up, else on ``main``."""
+
+    def __init__(self, main: Any, net: NetConfig, direct: tuple[str, ...],
+                 stop: threading.Event, counters: dict[str, int], spin_us: int = 0) -> None:
+        self.main = main
+        self.spin_s = spin_us * 1e-6
+        counters.setdefault("step_spin_answers", 0)
+        self.net = net
+        self.endpoints = direct
+        self.stop = stop
+        self.counters = counters
+        counters.setdefault("step_direct", 0)
+        counters.setdefault("step_direct_fallbacks", 0)
+        self._direct: Any = None
+        self._up = False
+        self._next_check = 0.0
+        self._closed = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Open the direct session in the background (nothing when no endpoint was given)."""
+        if self.endpoints and self._thread is None:
+            self._thread = threading.Thread(target=self._open, name="step-link", daemon=True)
+            self._thread.start()
+
+    def _open(self) -> None:
+        conf = client_config(list(self.endpoints), self.net.zenoh_config, self.net.lease_ms)
+        conf.insert_json5("connect/timeout_ms", str(OPEN_TIMEOUT_MS))
+        while not (self.stop.is_set() or self._closed.is_set()):
+            try:
+                session = zenoh.open(conf)
+            except Exception:  # central not listening (yet): the router serves meanwhile
+                if self.stop.wait(RETRY_S) or self._closed.is_set():
+                    return
+                continue
+            if self._closed.is_set():
+                close_quietly(session)
+                return
+            self._direct = session
+            return
+
+    def _pick(self) -> Any:
+        direct = self._direct
+        if direct is None:
+            return self.main
+        now = time.monotonic()
+        if now >= self._next_check:
+            self._next_check = now + CHECK_S
+            try:
+                self._up = bool(list(direct.info.routers_zid()))
+            except Exception:  # a closed session
+                self._up = False
+        return direct if self._up else self.main
+
+    def get(self, key: str, payload: bytes, timeout: float) -> Iterator[Any]:
+        """The replies of one query, as ``session.get`` gives them."""
+        session = self._pick()
+        direct = session is not self.main
+        if direct:
+            self.counters["step_direct"] += 1
+        answered = False
+        if self.spin_s > 0.0:
+            replies = self._spin(session.get(key, payload=payload, timeout=timeout,
+                                             handler=zenoh.handlers.FifoChannel(8)))
+        else:
+            replies = session.get(key, payload=payload, timeout=timeout)
+        for reply in replies:
+            answered = answered or reply.ok is not None
+            yield reply
+        if direct and not answered:  # the retry goes through the router
+            self._up = False
+            self._next_check = time.monotonic() + CHECK_S
+            self.counters["step_direct_fallbacks"] += 1
+
+    def _spin(self, handler: Any) -> Iterator[Any]:
+        """The replies in ``handler``, the first one awaited awake for up to ``spin_s`` (a
+        thread that sleeps is woken late: about 0.2 ms on this project's test machine), then
+        asleep as usual."""
+        deadline = time.perf_counter() + self.spin_s
+        while time.perf_counter() < deadline:
+            try:
+                reply = handler.try_recv()
+            except zenoh.ZError:  # the query ended (no answer, or all of them given)
+                return
+            if reply is not None:
+                self.counters["step_spin_answers"] += 1
+                yield reply
+                break
+            os.sched_yield()  # any other runnable process goes first
+        yield from handler
+
+    @property
+    def direct_up(self) -> bool:
+        """The direct session is open and was connected at the last look."""
+        return self._direct is not None and self._up
+
+    def close(self) -> None:
+        self._closed.set()
+        close_quietly(self._direct)
+        self._direct = None

@@ -311,12 +311,13 @@ class DynaAgent(AgentBase):
     def _spread(self, cells: np.ndarray, mates: list[int]) -> np.ndarray:
         """``1 - SPREAD_PENALTY * max_t exp(-manhattan(x, t) / SPREAD_RADIUS)`` over the
         sightings ``mates`` (0 beyond SPREAD_CUTOFF) for the flat ``cells``."""
-        r, c = np.divmod(cells, self.cols)
-        near = np.zeros(cells.shape[0])
-        for t in mates:
-            np.maximum(near, self._near_table[np.abs(r - t // self.cols)
-                                              + np.abs(c - t % self.cols)], out=near)
-        return np.asarray(1.0 - SPREAD_PENALTY * near)
+        if not mates:
+            return np.ones(cells.shape[0])
+        # The table falls with the distance, so the max over the sightings is the table at the
+        # nearest one: one lookup per cell, whatever the number of sightings (the same bytes).
+        d = kernels.nearest_sighting(np.asarray(cells, dtype=np.int64),
+                                     np.asarray(mates, dtype=np.int64), self.cols)
+        return np.asarray(1.0 - SPREAD_PENALTY * self._near_table[d])
 
     def _seen_teammate(self, cell: int) -> None:
         """A teammate is near ``cell``: unknown cells near it are worth less to this robot, so

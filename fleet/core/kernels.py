@@ -422,3 +422,24 @@ def greedy_choice(E: np.ndarray, w_row: np.ndarray, nbr_row: np.ndarray, model: 
                 return a
             k -= 1
     return -1
+
+
+@njit(cache=True)
+def nearest_sighting(cells: np.ndarray, mates: np.ndarray, cols: int) -> np.ndarray:
+    """For each flat cell of ``cells``, the Manhattan distance to the nearest of the flat cells
+    ``mates`` (at least one); integers only, so the same on every CPU."""
+    m = mates.shape[0]
+    mr = np.empty(m, dtype=np.int64)
+    mc = np.empty(m, dtype=np.int64)
+    for j in range(m):
+        mr[j], mc[j] = mates[j] // cols, mates[j] % cols
+    out = np.empty(cells.shape[0], dtype=np.int64)
+    for i in range(cells.shape[0]):
+        r, c = cells[i] // cols, cells[i] % cols
+        best = abs(r - mr[0]) + abs(c - mc[0])
+        for j in range(1, m):
+            d = abs(r - mr[j]) + abs(c - mc[j])
+            if d < best:
+                best = d
+        out[i] = best
+    return out

@@ -6,8 +6,9 @@ given that endpoint (``--step-connect``) opens a second client session to it, in
 and sends its queries there while that session is connected to central; otherwise, and whenever a
 query there goes unanswered, on its own session through the router, as without it. So the direct
 link only ever makes a step faster: central gone, restarted on another port, or never listening,
-the steps still come through the router, and the next check of the direct session (every
-``CHECK_S``) takes it back once it is connected again (zenoh's client reconnects by itself).
+the steps still come through the router. A check every ``CHECK_S`` that finds the direct
+session without central closes it and opens a new one in the background, retried until central
+listens again.
 
 With ``spin_us`` the agent waits for a reply awake (polling, yielding the CPU to any other
 runnable process) for up to that long before it sleeps: a sleeping thread is woken late.
@@ -28,10 +29,11 @@ from fleet.wire.session import NetConfig, client_config, close_quietly
 #: Seconds between two looks at whether the direct session is connected (a call into zenoh:
 #: cheap, but not free on every step), and the pause after a query there went unanswered.
 CHECK_S = 0.5
-#: How long one attempt to open the direct session waits for central, ms; attempts repeat
-#: every ``RETRY_S`` until one succeeds or the agent stops.
-OPEN_TIMEOUT_MS = 2000
-RETRY_S = 2.0
+#: How long one attempt to open the direct session waits for central, ms (on loopback a port
+#: nobody listens on refuses at once); attempts repeat every ``RETRY_S`` until one succeeds or
+#: the agent stops, so the link is back within about a second of central listening again.
+OPEN_TIMEOUT_MS = 500
+RETRY_S = 0.5
 
 
 class StepLink:
@@ -48,26 +50,33 @@ class StepLink:
         self.counters = counters
         counters.setdefault("step_direct", 0)
         counters.setdefault("step_direct_fallbacks", 0)
+        counters.setdefault("step_direct_reopened", 0)
         self._direct: Any = None
         self._up = False
         self._next_check = 0.0
         self._closed = threading.Event()
         self._thread: threading.Thread | None = None
+        #: Direct sessions that lost central, closed with the link.
+        self._dead: list[Any] = []
 
-    def start(self) -> None:
-        """Open the direct session in the background (nothing when no endpoint was given)."""
-        if self.endpoints and self._thread is None:
-            self._thread = threading.Thread(target=self._open, name="step-link", daemon=True)
+    def start(self, old: Any = None) -> None:
+        """Open the direct session in the background (nothing when no endpoint was given);
+        ``old``: a session that lost central (closed with the link)."""
+        if self.endpoints and (self._thread is None or not self._thread.is_alive()):
+            self._thread = threading.Thread(target=self._open, args=(old,), name="step-link",
+                                            daemon=True)
             self._thread.start()
 
-    def _open(self) -> None:
+    def _open(self, old: Any = None) -> None:
+        if old is not None:  # closing a session whose peer died can hang: at the end, then
+            self._dead.append(old)
         conf = client_config(list(self.endpoints), self.net.zenoh_config, self.net.lease_ms)
         conf.insert_json5("connect/timeout_ms", str(OPEN_TIMEOUT_MS))
         while not (self.stop.is_set() or self._closed.is_set()):
             try:
                 session = zenoh.open(conf)
             except Exception:  # central not listening (yet): the router serves meanwhile
-                if self.stop.wait(RETRY_S) or self._closed.is_set():
+                if self._closed.wait(RETRY_S) or self.stop.is_set():
                     return
                 continue
             if self._closed.is_set():
@@ -87,6 +96,10 @@ class StepLink:
                 self._up = bool(list(direct.info.routers_zid()))
             except Exception:  # a closed session
                 self._up = False
+            if not self._up:  # central gone: a new session, opened as at the start (a client
+                self._direct = None  # gives up reconnecting after its connect timeout)
+                self.counters["step_direct_reopened"] += 1
+                self.start(old=direct)
         return direct if self._up else self.main
 
     def get(self, key: str, payload: bytes, timeout: float) -> Iterator[Any]:
@@ -132,6 +145,13 @@ class StepLink:
         return self._direct is not None and self._up
 
     def close(self) -> None:
+        """Close the direct session; an attempt to open one in progress is waited for first (a
+        thread left inside zenoh's open while the interpreter exits aborts the process)."""
         self._closed.set()
-        close_quietly(self._direct)
+        thread = self._thread
+        if thread is not None:
+            thread.join(OPEN_TIMEOUT_MS / 1000 + 1.0)
+        for session in (self._direct, *self._dead):
+            close_quietly(session)
         self._direct = None
+        self._dead.clear()

@@ -49,6 +49,17 @@ def results(fleet: runner.Fleet) -> list[dict[str, Any]]:
     return out
 
 
+def kill_central(fleet: runner.Fleet, agents: tuple[int, ...] = (0, 1)) -> None:
+    """SIGKILL central once ``agents`` have made progress; back once they have paused."""
+    wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
+                           for k in agents), 60, "the agents to make progress")
+    fleet.signal_central(signal.SIGKILL)
+    assert fleet.central is not None
+    fleet.central.wait(10)
+    wait_until(lambda: all(fleet.progress[k].paused for k in agents), 20,
+               "agents to pause without central")
+
+
 def answered(res: dict[str, Any]) -> int:
     return sum(leg["steps"] + leg["obstacle_hits"] + leg["deadlocks"] + leg["robot_blocks"]
                for leg in res["legs"])
@@ -107,13 +118,7 @@ def test_central_restart_agents_pause_and_resume(
         make_fleet: Callable[..., runner.Fleet]) -> None:
     fleet = make_fleet(agents=2, trials=10, seed=6)  # long enough to outlive the restart
     fleet.start()
-    wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
-                           for k in (0, 1)), 60, "both agents to make progress")
-    fleet.signal_central(signal.SIGKILL)
-    assert fleet.central is not None
-    fleet.central.wait(10)
-    wait_until(lambda: all(fleet.progress[k].paused for k in (0, 1)), 20,
-               "agents to pause without central")
+    kill_central(fleet)
     fleet.start_central()  # replays its journal
     assert fleet.wait_agents(150) == {0: 0, 1: 0}
     st = fleet.status()

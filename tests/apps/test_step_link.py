@@ -6,7 +6,6 @@ zenoh sessions on loopback, and a central killed with SIGKILL.
 from __future__ import annotations
 
 import os
-import signal
 import threading
 import time
 import uuid
@@ -17,6 +16,7 @@ from typing import Any
 import pytest
 import zenoh
 from conftest import wait_until
+from test_fleet_faults import kill_central, results
 
 from central.config import CentralConfig
 from fleet.agent.config import AgentConfig
@@ -41,34 +41,25 @@ fleet_test = pytest.mark.slow
 
 @pytest.fixture
 def make_fleet(tmp_path: Path) -> Iterator[Callable[..., runner.Fleet]]:
+    """Fleets on two_robot.maze, each in its own directory; all closed after the test."""
     made: list[runner.Fleet] = []
 
     def make(**kw: Any) -> runner.Fleet:
-        cfg = runner.RunConfig(maze=MAZE, out=tmp_path / f"out{len(made)}", progress=False,
-                               fleet=f"t{uuid.uuid4().hex[:10]}", **kw)
-        f = runner.Fleet(cfg)
-        made.append(f)
-        return f
+        made.append(runner.Fleet(runner.RunConfig(
+            maze=MAZE, out=tmp_path / f"out{len(made)}", progress=False,
+            fleet=f"t{uuid.uuid4().hex[:10]}", **kw)))
+        return made[-1]
 
     yield make
     for f in made:
         f.close()
 
 
-def _results(fleet: runner.Fleet) -> list[dict[str, Any]]:
-    out = []
-    for k in range(fleet.config.agents):
-        r = fleet.read_result(k)
-        assert r is not None, f"agent {k} wrote no result"
-        out.append(r)
-    return out
-
-
 def _exactly_once(fleet: runner.Fleet) -> None:
     st = fleet.status()
     assert st is not None
     steps = [e for e in read_journal(fleet.config.out / "central.journal") if e["e"] == "step"]
-    for r in _results(fleet):
+    for r in results(fleet):
         assert st.agents[r["agent"]]["executed"] == r["seq"]
         seqs = [e["q"] for e in steps if e["a"] == r["agent"]]
         assert seqs == list(range(1, len(seqs) + 1))  # none lost, none doubled
@@ -84,12 +75,13 @@ def test_one_agent_learns_the_same_over_either_link(
         fleet = make_fleet(agents=1, trials=6, seed=4, step_link=link)
         fleet.start()
         assert fleet.wait_agents(120) == {0: 0}
-        (r,) = _results(fleet)
+        (r,) = results(fleet)
         legs[link] = r["legs"]
         requests = r["counters"]["step_requests"]
         if link == "direct":
             assert fleet.step_endpoint is not None
-            assert r["counters"]["step_direct"] >= requests > 0
+            # The direct session opens in the background: the first steps may use the router.
+            assert r["counters"]["step_direct"] > requests // 2 > 0
         else:
             assert fleet.step_endpoint is None and r["counters"]["step_direct"] == 0
         _exactly_once(fleet)
@@ -101,20 +93,15 @@ def test_steps_come_back_to_the_direct_link_after_central_restarts(
         make_fleet: Callable[..., runner.Fleet]) -> None:
     """Central killed mid-run: the agents' steps pause, go through the router meanwhile, and
     once central listens again (same port) go direct again; every step exactly once."""
-    fleet = make_fleet(agents=2, trials=12, seed=6, step_link="direct")
+    fleet = make_fleet(agents=2, trials=20, seed=6, step_link="direct")  # outlives the restart
     fleet.start()
-    wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 30
-                           for k in (0, 1)), 60, "both agents to make progress")
-    fleet.signal_central(signal.SIGKILL)
-    assert fleet.central is not None
-    fleet.central.wait(10)
-    wait_until(lambda: all(fleet.progress[k].paused for k in (0, 1)), 20,
-               "agents to pause without central")
+    kill_central(fleet)
     before = {k: fleet.progress[k].counters["step_direct"] for k in (0, 1)}
     fleet.start_central()  # replays its journal, listens on the same port again
     assert fleet.wait_agents(150) == {0: 0, 1: 0}
-    for r in _results(fleet):
+    for r in results(fleet):
         assert r["counters"]["step_direct"] > before[r["agent"]] + 10, (before, r["counters"])
+        assert r["counters"]["step_direct_reopened"] >= 1
     _exactly_once(fleet)
 
 
@@ -125,15 +112,11 @@ def test_steps_go_through_the_router_when_central_comes_back_without_its_listene
     go through the router, the run finishes, every step exactly once."""
     fleet = make_fleet(agents=1, trials=12, seed=6, step_link="direct")
     fleet.start()
-    wait_until(lambda: 0 in fleet.progress and fleet.progress[0].total_steps >= 30, 60,
-               "the agent to make progress")
-    fleet.signal_central(signal.SIGKILL)
-    assert fleet.central is not None
-    fleet.central.wait(10)
+    kill_central(fleet, (0,))
     fleet.step_endpoint = None  # the next central does not listen
     fleet.start_central()
     assert fleet.wait_agents(150) == {0: 0}
-    (r,) = _results(fleet)
+    (r,) = results(fleet)
     assert r["counters"]["step_direct"] > 0
     assert r["counters"]["step_requests"] > r["counters"]["step_direct"] - 3  # hello, leave
     _exactly_once(fleet)
@@ -162,7 +145,7 @@ def test_link_without_direct_endpoint_asks_on_the_main_session() -> None:
         main.close()
 
 
-@pytest.mark.parametrize("spin_us", [0, 2000])
+@pytest.mark.parametrize("spin_us", [0, 500_000])  # a spin that outlasts any reply here
 def test_link_uses_the_direct_session_once_connected(spin_us: int) -> None:
     main_ep, direct_ep = tcp_endpoint(free_port()), tcp_endpoint(free_port())
     main, q1 = _answerer(main_ep, b"main")

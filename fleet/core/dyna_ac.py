@@ -36,6 +36,22 @@ SPREAD_RADIUS = 4.0
 SPREAD_CUTOFF = 40
 
 
+#: The smallest scale of a relative threshold, for grids so large that the bound of
+#: :func:`relative_floor` would be a subnormal number.
+MIN_RELATIVE_FLOOR = 1e-290
+
+
+def relative_floor(config: LearnerConfig, n_cells: int) -> float:
+    """Below this a value counts as 0 to the relative threshold (``kernels.sweep_ac``'s
+    ``floor``, DESIGN §3, the freespace rules): a value worth a decision is at most ``n_cells``
+    steps from its source, a source is worth at least ``1 - SPREAD_PENALTY`` times
+    ``gamma ** (n_cells + unknown_cost)`` (the target 1, an unknown cell under the freespace
+    assumption, or while the goal is unknown), so every such value is above it."""
+    extra = config.unknown_cost if math.isfinite(config.unknown_cost) else 0.0
+    bound = (1.0 - SPREAD_PENALTY) * exactmath.pow_pos(config.gamma, 2.0 * n_cells + extra)
+    return max(bound, MIN_RELATIVE_FLOOR)
+
+
 class DynaAgent(AgentBase):
     """Dyna-AC with symmetric and cooperative learning (Weiser §2, Zwaan §2)."""
 
@@ -73,6 +89,7 @@ class DynaAgent(AgentBase):
         self._greedy = config.execution == "greedy"
         self._budget = max(config.planning, CONVERGE_BUDGET) if config.converge else config.planning
         self._bfs = config.unknown_distance == "freespace"
+        self._floor = relative_floor(config, n_cells) if config.relative_theta else 0.0
         #: gamma ** d for every breadth-first distance (built at the first need).
         self._gamma_far = np.empty(0)
         super().__init__(agent_id, shape, start, config, rng)
@@ -240,7 +257,7 @@ class DynaAgent(AgentBase):
             n = int(kernels.sweep_ac(self.E[self.direction], self.w, self.model, self.nbr,
                                      self.unknown, target, self.prio, c.alpha, c.gamma,
                                      self._actor, c.w_max, self._budget, c.theta,
-                                     c.relative_theta))
+                                     c.relative_theta, self._floor))
             self.leg.planning_updates += n
             return n
         u = self.rng.random((c.planning, 2))

@@ -264,7 +264,7 @@ def _heap_of(prio: np.ndarray, theta: float, budget: int, model: np.ndarray,
 def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
              unknown: np.ndarray, target: int, prio: np.ndarray, alpha: float, gamma: float,
              actor: int, w_max: float, budget: int, theta: float,
-             relative: bool = False) -> int:
+             relative: bool = False, floor: float = 0.0) -> int:
     """Prioritized sweeping for Dyna-AC: at most ``budget`` backups; returns how many were made.
 
     ``prio[cell]`` holds the cells waiting for a backup (> ``theta``) and persists between calls.
@@ -275,7 +275,12 @@ def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
     (known FREE neighbours) are queued with priority ``gamma * change``. With ``relative``,
     ``change`` is relative to the larger of the old and new value (``gamma ** d`` falls below any
     fixed ``theta`` far from the target: 1e-6 at 131 steps with gamma 0.9, so an absolute
-    threshold leaves the values there unfinished).
+    threshold leaves the values there unfinished), or to ``floor`` when both are below it: with
+    no value source left (the goal unknown, no unknown cell) every value falls by the factor
+    gamma a round toward 0, a relative change of ``1 - gamma`` for ever, and without a floor
+    the sweep runs on until the values underflow to the one subnormal that ``gamma * E``
+    rounds back to, all equal, which leaves the greedy robot nothing to choose by (DESIGN §3,
+    the freespace rules).
     """
     hp, hc, size = _heap_of(prio, theta, budget, model, target)
     done = 0
@@ -313,7 +318,7 @@ def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
         E[x] = best
         change = abs(best - e)
         if relative:
-            scale = max(best, e)
+            scale = max(best, e, floor)
             change = change / scale if scale > 0.0 else 0.0
         if change <= theta:
             continue

@@ -43,10 +43,14 @@ MIN_RELATIVE_FLOOR = 1e-290
 
 def relative_floor(config: LearnerConfig, n_cells: int) -> float:
     """Below this a value counts as 0 to the relative threshold (``kernels.sweep_ac``'s
-    ``floor``, DESIGN §3, the freespace rules): a value worth a decision is at most ``n_cells``
-    steps from its source, a source is worth at least ``1 - SPREAD_PENALTY`` times
-    ``gamma ** (n_cells + unknown_cost)`` (the target 1, an unknown cell under the freespace
-    assumption, or while the goal is unknown), so every such value is above it."""
+    ``floor``, DESIGN §3, the freespace rules). With no value source left (the goal unknown,
+    every cell known: a teammate's goal message lost, its values kept) every value falls by
+    the factor gamma a round toward 0, a relative change of ``1 - gamma`` for ever; without a
+    floor the sweep ran until all reached the one subnormal ``gamma * E`` rounds back to, and
+    the greedy robot, its policy frozen among equal values, walked beside the goal. A value
+    worth a decision is at most ``n_cells`` steps from its source, a source is worth at least
+    ``1 - SPREAD_PENALTY`` times ``gamma ** (n_cells + unknown_cost)`` (the target 1, an
+    unknown cell under the freespace assumption, or while the goal is unknown): above this."""
     extra = config.unknown_cost if math.isfinite(config.unknown_cost) else 0.0
     bound = (1.0 - SPREAD_PENALTY) * exactmath.pow_pos(config.gamma, 2.0 * n_cells + extra)
     return max(bound, MIN_RELATIVE_FLOOR)

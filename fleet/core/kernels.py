@@ -275,12 +275,8 @@ def sweep_ac(E: np.ndarray, w: np.ndarray, model: np.ndarray, nbr: np.ndarray,
     (known FREE neighbours) are queued with priority ``gamma * change``. With ``relative``,
     ``change`` is relative to the larger of the old and new value (``gamma ** d`` falls below any
     fixed ``theta`` far from the target: 1e-6 at 131 steps with gamma 0.9, so an absolute
-    threshold leaves the values there unfinished), or to ``floor`` when both are below it: with
-    no value source left (the goal unknown, no unknown cell) every value falls by the factor
-    gamma a round toward 0, a relative change of ``1 - gamma`` for ever, and without a floor
-    the sweep runs on until the values underflow to the one subnormal that ``gamma * E``
-    rounds back to, all equal, which leaves the greedy robot nothing to choose by (DESIGN §3,
-    the freespace rules).
+    threshold leaves the values there unfinished), or to ``floor`` when both are below it
+    (values falling to 0: :func:`fleet.core.dyna_ac.relative_floor`).
     """
     hp, hc, size = _heap_of(prio, theta, budget, model, target)
     done = 0

@@ -12,6 +12,7 @@ robot, choosing by its frozen policy among equal values, walked a cycle beside t
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,8 +24,8 @@ from fleet.core.grid import CellState, Outcome, neighbour_table
 from fleet.core.learner import PRESETS
 from fleet.core.maze import load_maze
 from fleet.core.sim import run_fleet
-from tests.core.test_planning import REPO
 
+REPO = Path(__file__).resolve().parents[2]
 FREE = int(CellState.FREE)
 #: The four options of DESIGN §3's freespace rules.
 FREESPACE = {"unknown_distance": "freespace", "relative_theta": True, "converge": True,

@@ -118,7 +118,14 @@ LEARNERS: dict[str, tuple[LearnerConfig, TrafficMode]] = {
     "paper": (PRESETS["paper"], "none"),
     "v1": (PRESETS["v1"], "none"),
     "freespace": (PRESETS["default"].with_(learner="freespace"), "reservations"),
+    # The default with the four freespace rules (DESIGN §3 "The freespace rules"): an option
+    # measured beside the others, not run unless asked for (``--learners ...,rules``).
+    "rules": (PRESETS["default"].with_(unknown_distance="freespace", relative_theta=True,
+                                       converge=True, optimistic_legs=1_000_000,
+                                       unknown_cost=0.0), "reservations"),
 }
+#: The learners a suite runs unless told otherwise.
+DEFAULT_LEARNERS = ("default", "paper", "v1", "freespace")
 FLEET_SIZES = (1, 2, 4, 8)
 LEGS = 10
 
@@ -135,7 +142,7 @@ class SuiteSpec:
     seeds: str
     mazes_per_case: int
     runs: int
-    learners: tuple[str, ...] = tuple(LEARNERS)
+    learners: tuple[str, ...] = DEFAULT_LEARNERS
     agents: tuple[int, ...] = FLEET_SIZES
     legs: int = LEGS
     max_decisions_per_leg: int = 20_000

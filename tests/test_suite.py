@@ -42,8 +42,9 @@ def test_the_cases_cover_every_kind_size_and_the_narrow_mazes() -> None:
             free = ~maze.obstacles
             assert not (free[1:, 1:] & free[:-1, 1:] & free[1:, :-1] & free[:-1, :-1]).any()
     assert set(suite.QUICK.cases) <= {c.name for c in suite.CASES}
-    assert suite.FULL.runs >= 50 and set(suite.LEARNERS) == {"default", "paper", "v1",
-                                                             "freespace"}
+    assert suite.FULL.runs >= 50 and set(suite.FULL.learners) == {"default", "paper", "v1",
+                                                                  "freespace"}
+    assert set(suite.DEFAULT_LEARNERS) < set(suite.LEARNERS)  # "rules" only when asked
 
 
 def small_spec(**kw: Any) -> suite.SuiteSpec:

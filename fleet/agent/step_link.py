@@ -42,48 +42,50 @@ class StepLink:
     def __init__(self, main: Any, net: NetConfig, direct: tuple[str, ...],
                  stop: threading.Event, counters: dict[str, int], spin_us: int = 0) -> None:
         self.main = main
-        self.spin_s = spin_us * 1e-6
-        counters.setdefault("step_spin_answers", 0)
         self.net = net
         self.endpoints = direct
         self.stop = stop
+        self.spin_s = spin_us * 1e-6
         self.counters = counters
-        counters.setdefault("step_direct", 0)
-        counters.setdefault("step_direct_fallbacks", 0)
-        counters.setdefault("step_direct_reopened", 0)
+        for name in ("step_direct", "step_direct_fallbacks", "step_direct_reopened",
+                     "step_spin_answers"):
+            counters.setdefault(name, 0)
         self._direct: Any = None
         self._up = False
         self._next_check = 0.0
         self._closed = threading.Event()
+        #: An opener thread is at work (cleared by it before it hands over its session, so a
+        #: session found dead right after is always followed by a new opener).
+        self._opening = False
         self._thread: threading.Thread | None = None
-        #: Direct sessions that lost central, closed with the link.
+        #: Direct sessions that lost central, closed with the link (closing one whose peer
+        #: is gone may block: never while the agent steps).
         self._dead: list[Any] = []
 
     def start(self, old: Any = None) -> None:
         """Open the direct session in the background (nothing when no endpoint was given);
         ``old``: a session that lost central (closed with the link)."""
-        if self.endpoints and (self._thread is None or not self._thread.is_alive()):
-            self._thread = threading.Thread(target=self._open, args=(old,), name="step-link",
-                                            daemon=True)
+        if old is not None:
+            self._dead.append(old)
+        if self.endpoints and not self._opening:
+            self._opening = True
+            self._thread = threading.Thread(target=self._open, name="step-link", daemon=True)
             self._thread.start()
 
-    def _open(self, old: Any = None) -> None:
-        if old is not None:  # closing a session whose peer died can hang: at the end, then
-            self._dead.append(old)
+    def _open(self) -> None:
         conf = client_config(list(self.endpoints), self.net.zenoh_config, self.net.lease_ms)
         conf.insert_json5("connect/timeout_ms", str(OPEN_TIMEOUT_MS))
-        while not (self.stop.is_set() or self._closed.is_set()):
+        session = None
+        while session is None and not (self.stop.is_set() or self._closed.is_set()):
             try:
                 session = zenoh.open(conf)
             except Exception:  # central not listening (yet): the router serves meanwhile
-                if self._closed.wait(RETRY_S) or self.stop.is_set():
-                    return
-                continue
-            if self._closed.is_set():
-                close_quietly(session)
-                return
+                self._closed.wait(RETRY_S)
+        self._opening = False
+        if session is not None and self._closed.is_set():
+            close_quietly(session)
+        elif session is not None:
             self._direct = session
-            return
 
     def _pick(self) -> Any:
         direct = self._direct

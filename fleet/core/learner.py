@@ -130,16 +130,16 @@ class LearnerConfig:
     """``none``: unknown cells are worth nothing until seen (the papers); ``optimistic``: planning
     values an unknown cell as if the unknown were free (Dyna-AC), so the robot heads for what it
     has not seen (DESIGN §3)."""
-    optimistic_legs: int = 3
+    optimistic_legs: int = 1_000_000
     """With ``optimistic``: the outward legs among the first this many value unknown cells
-    optimistically (the first crossing, then tries of shortcuts); later legs and every return
-    count ``unknown_cost`` more steps for them."""
-    unknown_cost: float = 8.0
+    optimistically (default: every one); later legs and every return count ``unknown_cost``
+    more steps for them."""
+    unknown_cost: float = 0.0
     """With ``optimistic``, on the other legs: an unknown cell is assumed free but costs this
     many extra steps (a shortcut through the unknown is tried only when it would save more);
-    0: the freespace assumption on every leg, as D* Lite; ``inf``: those legs keep to the known
-    cells."""
-    unknown_distance: UnknownDistance = "manhattan"
+    0 (default): the freespace assumption on every leg, as D* Lite; ``inf``: those legs keep
+    to the known cells."""
+    unknown_distance: UnknownDistance = "freespace"
     """With ``optimistic``, once the target is known: the distance an unknown cell is valued by
     (``gamma ** distance``). ``manhattan``: to the target, an upper bound that ignores the known
     obstacles; ``freespace``: breadth-first over the cells not known to be obstacles (the
@@ -154,11 +154,11 @@ class LearnerConfig:
     of the outward one at the first goal (DESIGN §4)."""
     theta: float = 1e-6
     """Prioritized sweeping: a cell is queued when its value would change by more than this."""
-    converge: bool = False
+    converge: bool = True
     """With ``prioritized`` (Dyna-AC): sweep until no value would change by more than ``theta``
     after every real step (at most 10^8 backups, `CONVERGE_BUDGET`), so the greedy route is
     the shortest path on the world model; off: at most ``planning`` backups."""
-    relative_theta: bool = False
+    relative_theta: bool = True
     """Prioritized sweeping: ``theta`` (and the greedy choice's tie tolerance) relative to the
     cell's value, so values far from the target (``gamma ** d``, 1e-6 at 131 steps) are swept
     as exactly as near ones; off: absolute."""

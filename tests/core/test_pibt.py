@@ -156,4 +156,7 @@ def test_four_robots_in_corridors_meet_in_fewer_deadlocks_with_pushes() -> None:
         deadlocks[mode] = sum(leg.deadlocks for r in runs for legs in r.legs for leg in legs)
         decisions[mode] = sum(leg.decisions for r in runs for legs in r.legs for leg in legs[2:])
     assert deadlocks["pibt"] <= 0.5 * deadlocks["reservations"], deadlocks
-    assert decisions["pibt"] <= decisions["reservations"], decisions
+    # The decisions of legs 3-6 are even since the default sweeps to convergence under the
+    # freespace assumption (DESIGN §3: 4,756 with pushes, 4,736 without; under the default
+    # before it 4,638 and 4,779): what pushes still buy here is the deadlocks.
+    assert decisions["pibt"] <= 1.01 * decisions["reservations"], decisions

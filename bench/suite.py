@@ -118,11 +118,15 @@ LEARNERS: dict[str, tuple[LearnerConfig, TrafficMode]] = {
     "paper": (PRESETS["paper"], "none"),
     "v1": (PRESETS["v1"], "none"),
     "freespace": (PRESETS["default"].with_(learner="freespace"), "reservations"),
-    # The default with the four freespace rules (DESIGN §3 "The freespace rules"): an option
-    # measured beside the others, not run unless asked for (``--learners ...,rules``).
-    "rules": (PRESETS["default"].with_(unknown_distance="freespace", relative_theta=True,
-                                       converge=True, optimistic_legs=1_000_000,
-                                       unknown_cost=0.0), "reservations"),
+    # The default before the four freespace rules (DESIGN §3 "The freespace rules"): Manhattan
+    # bounds, 100 backups a step, absolute threshold, 3 optimistic legs then unknown cells at 8
+    # extra steps; measured beside the others, not run unless asked for (``--learners ...,v2``).
+    "v2": (PRESETS["default"].with_(unknown_distance="manhattan", relative_theta=False,
+                                    converge=False, optimistic_legs=3, unknown_cost=8.0),
+           "reservations"),
+    # The default with central's pushes (DESIGN §6, "Pushes"): the in-process grid executor's
+    # traffic rule beside the reservations alone, also only when asked (``--learners ...,pibt``).
+    "pibt": (PRESETS["default"], "pibt"),
 }
 #: The learners a suite runs unless told otherwise.
 DEFAULT_LEARNERS = ("default", "paper", "v1", "freespace")

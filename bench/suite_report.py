@@ -39,7 +39,7 @@ TARGETS = {
     "conv_decisions": ("legs 7-10 decisions / shortest", 1.5, False),
     "conv_deadlocks": ("legs 7-10 deadlocks per leg", 0.5, False),
 }
-LEARNER_ORDER = ("default", "freespace", "paper", "v1", "rules")
+LEARNER_ORDER = ("default", "pibt", "freespace", "paper", "v1", "v2")
 CONVERGED = range(6, 10)  # legs 7-10 (0-based)
 LATE = range(5, 10)  # legs 6-10
 

@@ -44,7 +44,7 @@ def test_the_cases_cover_every_kind_size_and_the_narrow_mazes() -> None:
     assert set(suite.QUICK.cases) <= {c.name for c in suite.CASES}
     assert suite.FULL.runs >= 50 and set(suite.FULL.learners) == {"default", "paper", "v1",
                                                                   "freespace"}
-    assert set(suite.DEFAULT_LEARNERS) < set(suite.LEARNERS)  # "rules" only when asked
+    assert set(suite.DEFAULT_LEARNERS) < set(suite.LEARNERS)  # "v2" only when asked
 
 
 def small_spec(**kw: Any) -> suite.SuiteSpec:

@@ -347,7 +347,7 @@ class AgentBase(TeamClaims):
         if is_goal:
             if self.goal >= 0 and self.goal != y and self.goal_origin >= 0:
                 self._caught(self.goal_origin, "goal_contradicted")
-            if self._set_goal(y, ORIGIN_OWN):
+            if self._set_goal(y, ORIGIN_OWN) or self.config.repeat_goal:
                 out.append(Discovery(self.cell_of(y), DiscoveryKind.GOAL))
         elif y == self.goal and self.goal_origin != ORIGIN_OWN:
             # A teammate's claim, and central says this is not the goal.

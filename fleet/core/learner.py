@@ -100,6 +100,9 @@ class LearnerConfig:
     """``mirrored``: exchange policy values in the outward frame (DESIGN §5); ``literal``: as is."""
     share_free: bool = True
     """Record both cells of a received transition as FREE in the receiver's world model."""
+    repeat_goal: bool = True
+    """Announce the goal to the teammates at every arrival there, not only the first, so a
+    teammate whose first announcement was lost learns it later (DESIGN §5); off: once."""
     actor: Actor = "bounded"
     """``paper``: ``w += alpha*delta`` unbounded; ``bounded``: policy values kept in
     ``[-w_max, w_max]`` so every executable action keeps a probability of at least
@@ -202,10 +205,10 @@ class LearnerConfig:
 PRESETS: dict[Preset, LearnerConfig] = {
     "paper": LearnerConfig(actor="paper", escape="paper", merge="literal", share_free=False,
                            planner="uniform", exploration="none", execution="boltzmann",
-                           directions="transform"),
+                           directions="transform", repeat_goal=False),
     "default": LearnerConfig(),
     "v1": LearnerConfig(planner="uniform", exploration="none", execution="boltzmann",
-                        directions="transform", escape="retreat"),
+                        directions="transform", escape="retreat", repeat_goal=False),
 }
 
 

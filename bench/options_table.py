@@ -37,7 +37,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "--exploration none": {"exploration": "none"},
     "--execution boltzmann": {"execution": "boltzmann"},
     "--directions separate": {"directions": "separate"},
-    "--preset v1 (the previous default)": {"preset": "v1"},
+    "v2: the default before the freespace rules": {
+        "unknown_distance": "manhattan", "relative_theta": False, "converge": False,
+        "optimistic_legs": 3, "unknown_cost": 8.0},
+    "--preset v1 (the default before v2)": {"preset": "v1"},
 }
 
 

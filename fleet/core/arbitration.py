@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 from fleet.core.grid import Cell
 from fleet.core.learner import BlockReason
-from fleet.core.pibt import PushRound
+from fleet.core.pibt import PushRound, note_waits
 from fleet.core.traffic import Traffic
 
 
@@ -73,6 +73,7 @@ def arbitrate(requests: Sequence[Request], positions: Mapping[int, Cell],
     decide.grant_the_rest(allow_follow)
     if traffic is not None and traffic.push and allow_follow and not in_flight:
         decide.push_aside(traffic)
+        note_waits(traffic, requests, decide.verdicts, positions)
     if traffic is not None:
         traffic.record(requests, decide.verdicts)
     return decide.verdicts

@@ -117,6 +117,22 @@ def _neighbours(free: np.ndarray, cell: Cell) -> list[Cell]:
 _PUSHABLE = (BlockReason.SWAP, BlockReason.ROBOT_AHEAD, BlockReason.RESERVED)
 
 
+def note_waits(traffic: Traffic, requests: Sequence[Step], verdicts: Mapping[int, Decision],
+               positions: Mapping[int, Cell]) -> None:
+    """Remember, per requesting robot, the cell a robot stands in that its request was refused
+    for (it waits to enter it, a pusher when the robot in it asks to move); any other verdict
+    forgets it."""
+    standing = set(positions.values())
+    for r in requests:
+        v = verdicts.get(r.agent)
+        if v is not None and not v.granted and v.reason in _PUSHABLE and r.target in standing:
+            traffic.waiting[r.agent] = r.target
+        else:
+            traffic.waiting.pop(r.agent, None)
+    for agent in [a for a in traffic.waiting if a not in positions]:
+        del traffic.waiting[agent]
+
+
 class PushRound:
     """The pushes of one round, over the verdicts the arbitration has made (module docstring).
 
@@ -141,6 +157,12 @@ class PushRound:
                      if (v := verdicts.get(r.agent)) is not None and not v.granted}
         self.eligible = [r.agent for r in requests if r.agent in self.held
                          and self._pushable(verdicts[r.agent].reason, r)]
+        #: Robots without a request this round that wait for a cell a robot stands in (their
+        #: last request was refused for it: a step service answers one request a round).
+        self.waiters = {a: c for a, c in traffic.waiting.items()
+                        if a in self.pos and a not in self.req}
+        #: The cell each pusher wants: its request's target, or the one it waits for.
+        self.want = {**self.waiters, **{r.agent: r.target for r in requests}}
         self.moves: dict[int, Cell] = {}
 
     def _pushable(self, reason: BlockReason | None, r: Step) -> bool:
@@ -154,7 +176,18 @@ class PushRound:
         for x in sorted(self.eligible, key=self.priority, reverse=True):
             if x not in self.moves:
                 self._enter(x, self.req[x].target, {self.pos[x]}, 0)
+        for x in sorted(self.waiters, key=self.priority, reverse=True):
+            self._clear(x, self.waiters[x])
         return self.moves
+
+    def _clear(self, x: int, cell: Cell) -> bool:
+        """Push the robot standing in ``cell`` aside for ``x``, which waits for it and has no
+        request this round: ``x`` stays, its next request finds the cell free."""
+        holder = self.owner.get(cell)
+        if (holder is None or holder == x or holder not in self.held or holder in self.moves
+                or self.pos[holder] != cell or self.priority(holder) > self.priority(x)):
+            return False
+        return self._push(holder, x, {self.pos[x], cell}, 1)
 
     def _enter(self, x: int, cell: Cell, chain: set[Cell], depth: int) -> bool:
         """Move ``x`` into ``cell``: free after the round, or its robot pushed out of it.
@@ -191,7 +224,7 @@ class PushRound:
 
     def _candidates(self, y: int, pusher: int, chain: set[Cell]) -> list[Cell]:
         here = self.pos[y]
-        ahead = set(route(self.traffic, pusher, self.req[pusher].target, ROUTE_CELLS))
+        ahead = set(route(self.traffic, pusher, self.want[pusher], ROUTE_CELLS))
         own = self.req[y].target
         cells = [c for c in _neighbours(self.traffic.free, here) if c not in chain
                  and self.traffic.admits(y, here, c) and not self._deeper(here, c)]

@@ -9,8 +9,8 @@ in and the end it came in by. Then:
 - a **dead end** (a segment with one open end) takes one robot at a time;
 - a **through** segment (both ends open) takes new robots only from the end every robot inside
   it came in by: traffic in a corridor is one way, following is fine;
-- a refused entry is ``BLOCKED``, ``RESERVED``, ``must_yield = false``: the robot waits; only
-  entries are refused, so a reservation cannot lock anybody in;
+- a refused entry is ``BLOCKED``, ``RESERVED``, ``must_yield = false``: the robot waits (only
+  entries are refused: a reservation cannot lock anybody in);
 - **anti-starvation**: a robot refused ``patience`` times (without ``patience`` moves in
   between) closes the segment to new entries from the other end until it has entered;
 - **turning points**: a robot turns round at the goal and, on its way back, at its own start
@@ -22,9 +22,8 @@ in and the end it came in by. Then:
 - face to face at an entrance, the robot leaving has the way (the arbitration's swap rule):
   the one entering is answered ``SWAP`` and must yield, the one leaving ``RESERVED``.
 
-:class:`Traffic` is one rule for every executor (grid, central, physical);
-:func:`fleet.core.arbitration.arbitrate` consults it. Pure code: no I/O, no clock.
-"""
+:class:`Traffic` is one rule for every executor (grid, central, physical), consulted by
+:func:`fleet.core.arbitration.arbitrate`. Pure code: no I/O, no clock."""
 
 from __future__ import annotations
 
@@ -253,10 +252,11 @@ class Traffic:
         #: Robots standing in a corridor's way out while a robot inside wants out through it:
         #: their next refused entry is answered "make way" (RESERVED with must_yield).
         self.make_way: set[int] = set()
-        #: Push a robot in the way aside (``pibt``, :mod:`fleet.core.pibt`), and per robot the
-        #: rounds since it last stood on a turning point (its priority there).
+        #: Pushes (``pibt``, :mod:`fleet.core.pibt`); per robot the rounds since it last stood on
+        #: a turning point (its priority), and the occupied cell its last request was refused.
         self.push = bool(push)
         self.age: dict[int, int] = {}
+        self.waiting: dict[int, Cell] = {}
         self.set_free(free)
         self.set_turns(goal, starts or {})
 

@@ -12,7 +12,7 @@ import numpy as np
 from fleet.core.agents import make_agent
 from fleet.core.arbitration import Request, Verdict, arbitrate
 from fleet.core.conformance import check_executor
-from fleet.core.grid import Cell, Outcome
+from fleet.core.grid import Action, Cell, Outcome
 from fleet.core.grid_executor import GridExecutor
 from fleet.core.learner import PRESETS, BlockReason
 from fleet.core.maze import load_maze, parse_maze
@@ -160,3 +160,59 @@ def test_four_robots_in_corridors_meet_in_fewer_deadlocks_with_pushes() -> None:
     # freespace assumption (DESIGN §3: 4,756 with pushes, 4,736 without; under the default
     # before it 4,638 and 4,779): what pushes still buy here is the deadlocks.
     assert decisions["pibt"] <= 1.01 * decisions["reservations"], decisions
+
+
+def _one_request_rounds(ages: Mapping[int, int]) -> list[dict[int, Verdict]]:
+    """Face to face in a corridor, one request a round as central's step service answers
+    them: robot 0 asks for robot 1's cell, then robot 1 for robot 0's, then robot 0 again."""
+    traffic = make_traffic("pibt", floor(CORRIDOR))
+    assert isinstance(traffic, Traffic)
+    traffic.age = dict(ages)
+    cells = {0: (1, 3), 1: (1, 4)}
+    out = []
+    for agent, target in ((0, (1, 4)), (1, (1, 3)), (0, (1, 4))):
+        got = arbitrate([Request(agent, cells[agent], target)], cells, traffic=traffic)
+        v = got[agent]
+        if v.granted:
+            cells[agent] = target if v.to is None else v.to
+        out.append(got)
+    return out
+
+
+def test_a_robot_waiting_for_a_cell_pushes_its_robot_when_that_one_asks_to_move() -> None:
+    first, second, third = _one_request_rounds({0: 9, 1: 2})
+    assert not first[0].granted and first[0].reason == BlockReason.ROBOT_AHEAD
+    # Robot 1 asks for robot 0's cell; robot 0, older, waits for robot 1's: 1 is pushed back.
+    assert second == {1: Verdict(1, True, to=(1, 5))}
+    assert third == {0: Verdict(0, True)}  # the cell it waited for is free now
+
+
+def test_a_younger_waiting_robot_pushes_nobody_and_the_older_one_gets_the_way() -> None:
+    first, second, third = _one_request_rounds({0: 2, 1: 9})
+    assert not first[0].granted and not second[1].granted  # robot 0 is younger: no push
+    # Robot 1, older, now waits for robot 0's cell: robot 0's next request pushes it back.
+    assert third == {0: Verdict(0, True, to=(1, 2))}
+
+
+def test_a_waiting_robot_is_forgotten_once_it_asks_for_something_else() -> None:
+    traffic = make_traffic("pibt", floor(CORRIDOR))
+    assert isinstance(traffic, Traffic)
+    cells = {0: (1, 3), 1: (1, 4)}
+    arbitrate([Request(0, cells[0], (1, 4))], cells, traffic=traffic)
+    assert traffic.waiting == {0: (1, 4)}
+    arbitrate([Request(0, cells[0], (1, 2))], cells, traffic=traffic)
+    assert traffic.waiting == {}
+
+
+def test_central_grid_executor_pushes_with_one_request_a_round() -> None:
+    maze = parse_maze(".#######G\n...SS....\n.#######.\n", name="corridor")
+    ex = GridExecutor(maze, 2, rank={0: 0, 1: 1}, traffic="pibt")
+    assert ex.traffic is not None and ex.cells == {0: (1, 3), 1: (1, 4)}
+    ex.traffic.age = {0: 50, 1: 0}
+    ex.submit(0, Action.RIGHT, 1)  # into robot 1's cell: blocked, robot 0 waits for it
+    assert ex.advance(0.0)[0].outcome == Outcome.BLOCKED
+    ex.submit(1, Action.LEFT, 1)  # robot 1 asks for robot 0's cell: pushed back instead
+    pushed = ex.advance(0.0)[0]
+    assert pushed.outcome == Outcome.MOVED and pushed.cell == (1, 5)
+    ex.submit(0, Action.RIGHT, 2)
+    assert ex.advance(0.0)[0].cell == (1, 4)

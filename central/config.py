@@ -51,8 +51,9 @@ class CentralConfig:
     traffic: TrafficChoice = "auto"
     """Corridor reservations (DESIGN §6): none (the papers' rule: robots may meet face to face
     in a one-cell corridor), reservations (a corridor is entered only with its traffic), pibt
-    (central answers each step on its own, so it keeps the reservations: DESIGN §6 "Pushes"), or
-    auto: reservations with the default preset, none with paper and v1."""
+    (and a robot in the way of an older one that waits for its cell pushed aside when it asks to
+    move: DESIGN §6 "Pushes"), or auto: reservations with the default preset, none with paper
+    and v1."""
     agents: int | None = None
     """Fleet size; default: the number of starts in the maze."""
     journal: Path | None = None

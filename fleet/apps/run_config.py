@@ -74,9 +74,9 @@ class RunConfig:
     """Record a received transition's cells as FREE (default: the preset's)."""
     traffic: TrafficChoice = CentralConfig.traffic
     """Central's corridor reservations (DESIGN §6): none (the papers' rule), reservations,
-    pibt (pushes need two requests in one round, which only `dynafleet experiment`'s
-    simulator has: central answers each step on its own and keeps the reservations), or
-    auto: reservations with the default preset, none with paper and v1."""
+    pibt (and pushes: central answers each step on its own, so the robot in the way of an
+    older one that waits for its cell is pushed aside when it asks to move), or auto:
+    reservations with the default preset, none with paper and v1."""
     step_link: StepLinkKind = "direct"
     """How the agents' steps reach central: direct (central also listens on a loopback port of
     its own and the steps go there, through the router while that is down: DESIGN §8) or

@@ -28,9 +28,11 @@ maze yielding for ever; robots pushed deeper into a dead end never came out.)
 
 A pushed robot is answered ``MOVED`` with the cell it was moved to (the step contract's move
 into another neighbour than asked for: the agent relocates, learns nothing from it and counts
-the step). Pushes need two requests in one round whose moves follow each other: the grid
-executor's in-process; central answers each step on its own and the physical executor never lets
-a robot follow, so both keep the reservations only. Pure code: no I/O, no clock.
+the step). Central answers each step on its own (one request a round), so a robot refused for
+a cell a robot stands in **waits** for it (:func:`note_waits`) and, with no request of its own
+that round, pushes the robot standing there when that one asks to move. The grid executor
+pushes (in-process and central's); the physical executor, which never lets a robot follow,
+keeps the reservations only. Pure code: no I/O, no clock.
 """
 
 from __future__ import annotations

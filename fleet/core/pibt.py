@@ -30,7 +30,7 @@ A pushed robot is answered ``MOVED`` with the cell it was moved to (the step con
 into another neighbour than asked for: the agent relocates, learns nothing from it and counts
 the step). Central answers each step on its own (one request a round), so a robot refused for
 a cell a robot stands in **waits** for it (:func:`note_waits`) and, with no request of its own
-that round, pushes the robot standing there when that one asks to move. The grid executor
+that round, pushes the robot standing there when that one asks for the waiter's cell. The grid executor
 pushes (in-process and central's); the physical executor, which never lets a robot follow,
 keeps the reservations only. Pure code: no I/O, no clock.
 """
@@ -187,8 +187,9 @@ class PushRound:
         request this round: ``x`` stays, its next request finds the cell free."""
         holder = self.owner.get(cell)
         if (holder is None or holder == x or holder not in self.held or holder in self.moves
-                or self.pos[holder] != cell or self.priority(holder) > self.priority(x)):
-            return False
+                or self.pos[holder] != cell or self.req[holder].target != self.pos[x]
+                or self.priority(holder) > self.priority(x)):
+            return False  # only face to face: the robot in the way asks for the waiter's cell
         return self._push(holder, x, {self.pos[x], cell}, 1)
 
     def _enter(self, x: int, cell: Cell, chain: set[Cell], depth: int) -> bool:

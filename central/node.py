@@ -37,6 +37,26 @@ class _Held(bytes):
 HELD = _Held()
 
 
+class _Published:
+    """A step request put on the direct step link, in the shape of a query (DESIGN §8 "The direct
+    step link"): its reply is put on the sender's reply key; there is nothing to drop."""
+
+    __slots__ = ("key_expr", "payload", "_pubs")
+
+    def __init__(self, sample: Any, pubs: list[Any]) -> None:
+        self.key_expr = sample.key_expr
+        self.payload = sample.payload
+        self._pubs = pubs
+
+    def reply(self, key: Any, data: bytes) -> None:
+        k = m.agent_of_key(str(self.key_expr))  # checked against the message before any reply
+        if k is not None and k < len(self._pubs):
+            self._pubs[k].put(data)
+
+    def drop(self) -> None:
+        pass
+
+
 class CentralNode:
     """Central's queryables and monitor on an open session, for fleet ``fleet``."""
 
@@ -54,6 +74,7 @@ class CentralNode:
         self._status_seq = 0
         self.shape = service.grid_shape
         service.gate.deliver = answer  # answers held until their records are durable
+        self._step_guarded = self._guard(self._on_step)
         f = fleet
         self._decls = [
             session.declare_queryable(m.key_step(f), self._guard(self._on_step)),
@@ -64,12 +85,16 @@ class CentralNode:
             session.liveliness().declare_subscriber(m.key_alive_agent(f), self._on_alive,
                                                     history=True),
         ]
-        if direct is not None:  # the direct step link: the same three queries, one hop less
-            self._decls += [
+        if direct is not None:  # the direct step link: the same three queries, one hop less,
+            self._decls += [  # and the step also as pub/sub (DESIGN §8 "The direct step link")
                 direct.declare_queryable(m.key_step(f), self._guard(self._on_step)),
                 direct.declare_queryable(m.key_hello(f), self._guard(self._on_hello)),
                 direct.declare_queryable(m.key_leave(f), self._guard(self._on_leave)),
             ]
+            self._reply_pubs = [direct.declare_publisher(m.key_step_reply(f, k))
+                                for k in range(service.n_agents)]
+            self._decls += [*self._reply_pubs, direct.declare_subscriber(
+                m.key_step_request(f), self._on_step_request)]
         if service.timed is not None:  # an executor that can hold its robots
             self._decls.append(session.declare_queryable(m.key_estop(f),
                                                          self._guard(self._on_estop)))
@@ -118,6 +143,11 @@ class CentralNode:
         assert isinstance(msg, m.StepRequest)
         reply = self.service.step(msg, query)
         return HELD if reply is None else m.encode(reply)
+
+    def _on_step_request(self, sample: Any) -> None:
+        """A step put on the direct link: answered as the step query is, on the agent's reply
+        key."""
+        self._step_guarded(_Published(sample, self._reply_pubs))
 
     def _on_hello(self, query: Any) -> bytes:
         msg = self._decode_keyed(query, m.Hello)

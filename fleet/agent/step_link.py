@@ -10,6 +10,14 @@ the steps still come through the router. A check every ``CHECK_S`` that finds th
 session without central closes it and opens a new one in the background, retried until central
 listens again.
 
+On the direct session a step goes as pub/sub, not as a query (``pubsub``: the step's query key
+and the agent's request and reply keys): the request is put on the agent's request key, central's
+subscriber answers it through the step queryable's own handler and puts the reply on the agent's
+reply key, which this link's subscriber receives; a zenoh query costs about twice a put each
+way (BENCHMARKS.md "The direct step link and waiting awake"). No reply within the query's
+timeout is an unanswered query: the retry goes through the router. Replies left over from an
+earlier step (late, or forged) come first, and the step client counts them unmatched.
+
 With ``spin_us`` the agent waits for a reply awake (polling, yielding the CPU to any other
 runnable process) for up to that long before it sleeps: a sleeping thread is woken late.
 """
@@ -17,6 +25,7 @@ runnable process) for up to that long before it sleeps: a sleeping thread is wok
 from __future__ import annotations
 
 import os
+import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -40,17 +49,23 @@ class StepLink:
     """A ``get`` for step queries: on the direct session when it is up, else on ``main``."""
 
     def __init__(self, main: Any, net: NetConfig, direct: tuple[str, ...],
-                 stop: threading.Event, counters: dict[str, int], spin_us: int = 0) -> None:
+                 stop: threading.Event, counters: dict[str, int], spin_us: int = 0,
+                 pubsub: tuple[str, str, str] | None = None) -> None:
         self.main = main
         self.net = net
         self.endpoints = direct
         self.stop = stop
         self.spin_s = spin_us * 1e-6
         self.counters = counters
-        for name in ("step_direct", "step_direct_fallbacks", "step_direct_reopened",
-                     "step_spin_answers"):
+        #: (the step's query key, the request key, the reply key): steps as pub/sub when direct.
+        self.pubsub = pubsub
+        for name in ("step_direct", "step_direct_pub", "step_direct_fallbacks",
+                     "step_direct_reopened", "step_spin_answers"):
             counters.setdefault(name, 0)
         self._direct: Any = None
+        #: (direct session, its request publisher, its received replies), set before the
+        #: session is handed over.
+        self._wires: tuple[Any, Any, queue.SimpleQueue[Any]] | None = None
         self._up = False
         self._next_check = 0.0
         self._closed = threading.Event()
@@ -81,11 +96,28 @@ class StepLink:
                 session = zenoh.open(conf)
             except Exception:  # central not listening (yet): the router serves meanwhile
                 self._closed.wait(RETRY_S)
+        if session is not None and self.pubsub is not None:
+            session = self._declare(session)
         self._opening = False
         if session is not None and self._closed.is_set():
             close_quietly(session)
         elif session is not None:
             self._direct = session
+
+    def _declare(self, session: Any) -> Any:
+        """``session`` with the pub/sub step's publisher and reply subscriber declared (None,
+        the session closed, when that fails)."""
+        assert self.pubsub is not None
+        _, request_key, reply_key = self.pubsub
+        inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        try:
+            pub = session.declare_publisher(request_key)
+            session.declare_subscriber(reply_key, inbox.put)  # undeclared with the session
+        except Exception:
+            close_quietly(session)
+            return None
+        self._wires = (session, pub, inbox)
+        return session
 
     def _pick(self) -> Any:
         direct = self._direct
@@ -110,6 +142,11 @@ class StepLink:
         direct = session is not self.main
         if direct:
             self.counters["step_direct"] += 1
+            wires = self._wires
+            if self.pubsub is not None and key == self.pubsub[0] and wires is not None \
+                    and wires[0] is session:
+                yield from self._publish(wires, payload, timeout)
+                return
         answered = False
         if self.spin_s > 0.0:
             replies = self._spin(session.get(key, payload=payload, timeout=timeout,
@@ -123,6 +160,48 @@ class StepLink:
             self._up = False
             self._next_check = time.monotonic() + CHECK_S
             self.counters["step_direct_fallbacks"] += 1
+
+    def _publish(self, wires: tuple[Any, Any, queue.SimpleQueue[Any]], payload: bytes,
+                 timeout: float) -> Iterator[Any]:
+        """The step as pub/sub: put the request, then the replies received (the ones left over
+        from earlier steps first) until ``timeout``; none after the put is a fallback."""
+        _, pub, inbox = wires
+        stale = []
+        while not inbox.empty():
+            stale.append(inbox.get_nowait())
+        self.counters["step_direct_pub"] += 1
+        pub.put(payload)
+        for sample in stale:
+            yield _Reply(sample)
+        start = time.perf_counter()
+        deadline = start + timeout
+        spin_end = min(deadline, start + self.spin_s)
+        answered = False
+        while True:
+            sample = self._await(inbox, spin_end, deadline)
+            if sample is None:
+                break
+            answered = True
+            yield _Reply(sample)
+        if not answered:  # the retry goes through the router
+            self._up = False
+            self._next_check = time.monotonic() + CHECK_S
+            self.counters["step_direct_fallbacks"] += 1
+
+    def _await(self, inbox: queue.SimpleQueue[Any], spin_end: float,
+               deadline: float) -> Any:
+        """The next received reply: awaited awake until ``spin_end``, then asleep until
+        ``deadline``; None when none came."""
+        while time.perf_counter() < spin_end:
+            if not inbox.empty():
+                self.counters["step_spin_answers"] += 1
+                return inbox.get_nowait()
+            os.sched_yield()  # any other runnable process goes first
+        rest = deadline - time.perf_counter()
+        try:
+            return inbox.get(timeout=rest) if rest > 0 else inbox.get_nowait()
+        except queue.Empty:
+            return None
 
     def _spin(self, handler: Any) -> Iterator[Any]:
         """The replies in ``handler``, the first one awaited awake for up to ``spin_s`` (a
@@ -156,4 +235,14 @@ class StepLink:
         for session in (self._direct, *self._dead):
             close_quietly(session)
         self._direct = None
+        self._wires = None
         self._dead.clear()
+
+
+class _Reply:
+    """A received pub/sub step reply in the shape of a query's reply (``ok``: the sample)."""
+
+    __slots__ = ("ok",)
+
+    def __init__(self, sample: Any) -> None:
+        self.ok = sample

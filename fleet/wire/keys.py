@@ -45,6 +45,18 @@ def key_step(fleet: str, agent: int | None = None) -> str:
     return f"{_root(fleet)}/central/step/{_agent_seg(agent)}"
 
 
+def key_step_request(fleet: str, agent: int | None = None) -> str:
+    """Step requests of ``agent`` put on the direct step link (``None``: the wildcard central's
+    subscriber declares); the pub/sub form of :func:`key_step` (DESIGN §8 "The direct step
+    link")."""
+    return f"{_root(fleet)}/central/step_request/{_agent_seg(agent)}"
+
+
+def key_step_reply(fleet: str, agent: int | None = None) -> str:
+    """Central's answers to ``agent``'s step requests on the direct step link."""
+    return f"{_root(fleet)}/agent/step_reply/{_agent_seg(agent)}"
+
+
 def key_hello(fleet: str, agent: int | None = None) -> str:
     return f"{_root(fleet)}/central/hello/{_agent_seg(agent)}"
 
@@ -126,7 +138,8 @@ def all_keys(fleet: str, agent: int) -> list[str]:
     """One concrete key of every kind (hostile-input tests publish and query on all of them)."""
     return [key_step(fleet, agent), key_hello(fleet, agent), key_leave(fleet, agent),
             key_status(fleet), key_discovery(fleet, agent), key_value(fleet, agent),
-            key_progress(fleet, agent), key_view(fleet, agent), key_view_camera(fleet)]
+            key_progress(fleet, agent), key_view(fleet, agent), key_view_camera(fleet),
+            key_step_request(fleet, agent), key_step_reply(fleet, agent)]
 
 
 def agent_of_key(key: str) -> int | None:
@@ -141,7 +154,8 @@ def agent_of_key(key: str) -> int | None:
 __all__ = [
     "agent_of_key", "all_keys", "check_fleet", "key_alive_agent", "key_alive_central",
     "key_alive_world", "key_discovery", "key_estop", "key_fleet_all", "key_hello", "key_leave",
-    "key_progress", "key_status", "key_step", "key_value", "key_view", "key_view_camera",
+    "key_progress", "key_status", "key_step", "key_step_reply", "key_step_request", "key_value",
+    "key_view", "key_view_camera",
     "key_world_frames", "key_world_info", "key_world_poses", "key_world_step",
     "key_world_wheels",
 ]

@@ -101,15 +101,13 @@ class AgentNode:
         self._zenoh = zenoh
         step_rng = loss_rng(config.seed, config.run, config.agent_id, CHANNEL_STEP)
         self.step_link = LossyLink(lambda b: None, LossSpec(loss=config.step_loss), step_rng)
-        self.disc_link = LossyLink(
-            lambda b: self._put(m.key_discovery(self.fleet, self.id), b), config.coop_loss,
-            loss_rng(config.seed, config.run, config.agent_id, CHANNEL_DISCOVERY))
-        self.value_link = LossyLink(
-            lambda b: self._put(m.key_value(self.fleet, self.id), b), config.coop_loss,
-            loss_rng(config.seed, config.run, config.agent_id, CHANNEL_VALUE))
+        coop_pubs = self._coop_links()
         #: Where the step queries go: central's direct step link when it is up (DESIGN §8).
+        f, k = self.fleet, self.id
         self.steps = StepLink(session, config.net, config.step_connect, self.stop,
-                              self.counters, config.step_spin_us)
+                              self.counters, config.step_spin_us, pubsub=(
+                                  m.key_step(f, k), m.key_step_request(f, k),
+                                  m.key_step_reply(f, k)))
         self.client = ZenohStepClient(
             self.steps, self.fleet, self.id, timeout_s=config.step_timeout_s,
             backoff_min_s=config.backoff_min_s, backoff_max_s=config.backoff_max_s,
@@ -119,6 +117,7 @@ class AgentNode:
             counters=self.counters, rejections=self.rejections,
             central_alive=lambda: self.central_alive, on_pause=self._learn_alone)
         self._decls = [
+            *coop_pubs,
             session.declare_subscriber(m.key_discovery(self.fleet),
                                        lambda s: self._on_coop(CHANNEL_DISCOVERY, s)),
             session.declare_subscriber(m.key_value(self.fleet),
@@ -136,6 +135,21 @@ class AgentNode:
         #: time.monotonic() of this process's first and last answered real step (the result
         #: file's ``stepping``: a fleet's rate while it steps, start-up and exit left out).
         self.stepping: list[float] = []
+
+    def _coop_links(self) -> list[Any]:
+        """Set up the discovery and value channels (seeded loss, DESIGN §8); their publishers
+        (REMOTE only: an agent never hears its own messages, so one with its id is a forgery)."""
+        cfg, remote = self.config, self._zenoh.Locality.REMOTE
+        pubs = [self.session.declare_publisher(key(self.fleet, self.id),
+                                               allowed_destination=remote)
+                for key in (m.key_discovery, m.key_value)]
+        self.disc_link = LossyLink(
+            lambda b: self._put(pubs[0], b), cfg.coop_loss,
+            loss_rng(cfg.seed, cfg.run, cfg.agent_id, CHANNEL_DISCOVERY))
+        self.value_link = LossyLink(
+            lambda b: self._put(pubs[1], b), cfg.coop_loss,
+            loss_rng(cfg.seed, cfg.run, cfg.agent_id, CHANNEL_VALUE))
+        return pubs
 
     def use_learner(self, learner: Agent, agents: int) -> None:
         """Run ``learner`` in a fleet of ``agents`` on a grid of the learner's shape (:meth:`join`
@@ -171,9 +185,11 @@ class AgentNode:
         return self.client.n_agents
 
     # -- network callbacks (no zenoh calls, no tables: just queue) ------------------------------
-    def _put(self, key: str, data: bytes) -> None:
-        # REMOTE only: an agent never hears its own messages, so one with its id is a forgery.
-        self.session.put(key, data, allowed_destination=self._zenoh.Locality.REMOTE)
+    def _put(self, pub: Any, data: bytes) -> None:
+        # A fleet of one has no teammate to tell (DESIGN §8): nothing goes out, and the
+        # counters stay what they are in any fleet.
+        if self.n_agents > 1:
+            pub.put(data)
         self.counters["coop_bytes_sent"] += len(data)
 
     def _on_coop(self, channel: int, sample: Any) -> None:

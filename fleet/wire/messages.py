@@ -236,6 +236,6 @@ __all__ = [
     "key_alive_agent",
     "key_alive_central", "key_alive_world", "key_discovery", "key_estop", "key_fleet_all",
     "key_hello", "key_leave", "key_progress", "key_status", "key_step", "key_step_reply",
-    "key_step_request", "key_value", "key_view", "key_view_camera", "key_world_frames", "key_world_info", "key_world_poses",
-    "key_world_step", "key_world_wheels",
+    "key_step_request", "key_value", "key_view", "key_view_camera", "key_world_frames",
+    "key_world_info", "key_world_poses", "key_world_step", "key_world_wheels",
 ]

@@ -6,6 +6,7 @@ zenoh sessions on loopback, and a central killed with SIGKILL.
 from __future__ import annotations
 
 import os
+import random
 import threading
 import time
 import uuid
@@ -13,6 +14,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import zenoh
 from conftest import wait_until
@@ -20,12 +22,18 @@ from test_fleet_faults import kill_central, results
 
 from central.config import CentralConfig
 from fleet.agent.config import AgentConfig
+from fleet.agent.step_client import ZenohStepClient
 from fleet.agent.step_link import StepLink
 from fleet.apps import runner
+from fleet.apps.collect import collect
 from fleet.apps.run_config import SPIN_US, RunConfig
 from fleet.store.journal import read_journal
+from fleet.wire import messages as m
 from fleet.wire.session import (
+    LossSpec,
+    LossyLink,
     NetConfig,
+    client_config,
     free_port,
     open_step_listener,
     router_config,
@@ -76,15 +84,18 @@ def test_one_agent_learns_the_same_over_either_link(
         fleet.start()
         assert fleet.wait_agents(120) == {0: 0}
         (r,) = results(fleet)
-        legs[link] = r["legs"]
         requests = r["counters"]["step_requests"]
         if link == "direct":
             assert fleet.step_endpoint is not None
             # The direct session opens in the background: the first steps may use the router.
             assert r["counters"]["step_direct"] > requests // 2 > 0
+            assert r["counters"]["step_direct_pub"] > requests // 2  # the steps as pub/sub
         else:
             assert fleet.step_endpoint is None and r["counters"]["step_direct"] == 0
+            assert r["counters"]["step_direct_pub"] == 0
         _exactly_once(fleet)
+        collect(fleet.config.out)
+        legs[link] = (r["legs"], (fleet.config.out / "legs.csv").read_bytes())
     assert legs["direct"] == legs["router"]
 
 
@@ -102,6 +113,7 @@ def test_steps_come_back_to_the_direct_link_after_central_restarts(
     for r in results(fleet):
         assert r["counters"]["step_direct"] > before[r["agent"]] + 10, (before, r["counters"])
         assert r["counters"]["step_direct_reopened"] >= 1
+        assert r["counters"]["step_direct_pub"] > before[r["agent"]] + 10
     _exactly_once(fleet)
 
 
@@ -119,6 +131,36 @@ def test_steps_go_through_the_router_when_central_comes_back_without_its_listene
     (r,) = results(fleet)
     assert r["counters"]["step_direct"] > 0
     assert r["counters"]["step_requests"] > r["counters"]["step_direct"] - 3  # hello, leave
+    _exactly_once(fleet)
+
+
+@fleet_test
+def test_garbage_on_the_direct_links_step_keys_is_counted_and_dropped(
+        make_fleet: Callable[..., runner.Fleet]) -> None:
+    """Anyone who reaches central's listening session may put anything on the step request
+    keys: central counts it by reason and drops it; the run finishes, every step once."""
+    fleet = make_fleet(agents=2, trials=6, seed=4, step_link="direct")
+    fleet.start()
+    wait_until(lambda: all(k in fleet.progress and fleet.progress[k].total_steps >= 10
+                           for k in (0, 1)), 60, "the agents to make progress")
+    assert fleet.step_endpoint is not None
+    f = fleet.config.fleet
+    impostor = m.encode(m.StepRequest(1, 5, (0, 0), 0))  # agent 1's request on agent 0's key
+    bad = [(m.key_step_request(f, 0), p) for p in (b"", b"\xff" * 50, b"\x93\x01", impostor)]
+    bad += [(m.key_step_request(f, 7), impostor),  # not in the fleet
+            (f"dynafleet/{f}/central/step_request/x", impostor)]
+    with zenoh.open(client_config([fleet.step_endpoint])) as s:
+        def rejected() -> int:
+            st = fleet.status()
+            return 0 if st is None else int(st.counters["rejected"])
+        # Resent until central has counted them all (its subscriber may be reached late).
+        wait_until(lambda: [s.put(k, p) for k, p in bad] and rejected() >= len(bad), 60,
+                   "central to count the garbage")
+    assert fleet.wait_agents(150) == {0: 0, 1: 0}
+    st = fleet.status()
+    assert st is not None
+    for reason in ("malformed", "sender_mismatch", "unknown_sender"):
+        assert st.counters.get(f"rejected_{reason}", 0) >= 1, (reason, st.counters)
     _exactly_once(fleet)
 
 
@@ -220,3 +262,128 @@ def test_spin_by_default_only_with_a_core_to_spare() -> None:
     assert one.spin_us() == (SPIN_US if cores > 1 else 0)
     assert RunConfig(maze=MAZE, agents=cores, trials=1, out=Path("o"),
                      step_spin_us=5).spin_us() == 5
+
+
+# -- steps as pub/sub on the direct session ----------------------------------------------------
+
+F = "tpubsub"
+
+
+def _answer(data: bytes) -> bytes:
+    req = m.decode(data, m.StepRequest)
+    assert isinstance(req, m.StepRequest)
+    return m.encode(m.StepReply(m.CENTRAL_ID, req.seq, req.sender, 1, req.cell, False, 0, False))
+
+
+class _Central:
+    """Central's two faces as this test needs them: the step query on a main session, and on a
+    listening direct session the step as pub/sub (answered while ``answering`` is set)."""
+
+    def __init__(self) -> None:
+        self.main_ep, self.direct_ep = tcp_endpoint(free_port()), tcp_endpoint(free_port())
+        self.main = zenoh.open(router_config([self.main_ep]))
+        self.direct = zenoh.open(router_config([self.direct_ep]))
+        self.answering = threading.Event()
+        self.answering.set()
+        self.via_main = 0
+        pub = self.direct.declare_publisher(m.key_step_reply(F, 0))
+
+        def on_request(sample: Any) -> None:
+            if self.answering.is_set():
+                pub.put(_answer(bytes(sample.payload.to_bytes())))
+
+        def on_query(query: Any) -> None:
+            self.via_main += 1
+            query.reply(query.key_expr, _answer(bytes(query.payload.to_bytes())))
+        self.decls = [pub, self.direct.declare_subscriber(m.key_step_request(F, 0), on_request),
+                      self.main.declare_queryable(m.key_step(F, 0), on_query)]
+
+    def close(self) -> None:
+        for d in self.decls:
+            d.undeclare()
+        self.direct.close()
+        self.main.close()
+
+
+@pytest.fixture
+def central() -> Iterator[_Central]:
+    c = _Central()
+    yield c
+    c.close()
+
+
+def _client(central: _Central, counters: dict[str, int], rejections: m.Rejections,
+            stop: threading.Event, spin_us: int = 0) -> tuple[StepLink, ZenohStepClient]:
+    link = StepLink(central.main, NetConfig(connect=(central.main_ep,)), (central.direct_ep,),
+                    stop, counters, spin_us,
+                    pubsub=(m.key_step(F, 0), m.key_step_request(F, 0), m.key_step_reply(F, 0)))
+    client = ZenohStepClient(
+        link, F, 0, timeout_s=0.5, backoff_min_s=0.01, backoff_max_s=0.05,
+        link=LossyLink(lambda b: None, LossSpec(), np.random.default_rng(0)),
+        backoff_rng=random.Random(0), stop=stop, position=lambda: (1, 1), counters=counters,
+        rejections=rejections, central_alive=lambda: True)
+    client.shape = (4, 4)
+    for name in ("step_requests", "step_retries", "step_requests_lost", "step_replies_lost",
+                 "step_timeouts", "step_refusals", "paused"):
+        counters[name] = 0
+    link.start()
+    return link, client
+
+
+def _step(client: ZenohStepClient, seq: int) -> int:
+    client.submit(0, 1, seq)
+    (r,) = client.advance(0.0)
+    return r.seq
+
+
+@pytest.mark.parametrize("spin_us", [0, 500_000])
+def test_steps_go_as_pub_sub_once_direct_and_forged_replies_are_unmatched(
+        central: _Central, spin_us: int) -> None:
+    counters: dict[str, int] = {}
+    rejections, stop = m.Rejections(), threading.Event()
+    link, client = _client(central, counters, rejections, stop, spin_us)
+    try:
+        seq = 1
+        while not link.direct_up or counters["step_direct_pub"] == 0:  # the session opens
+            assert _step(client, seq) == seq and seq < 2000, "the direct session never opened"
+            seq += 1
+        pub_before = counters["step_direct_pub"]
+        assert _step(client, seq) == seq and counters["step_direct_pub"] == pub_before + 1
+        # Forged or late replies on the agent's reply key: an older seq, another sender,
+        # another agent, garbage. Each is handed to the client before the step's own reply.
+        with zenoh.open(client_config([central.direct_ep])) as forger:
+            forged = [m.encode(m.StepReply(m.CENTRAL_ID, seq, 0, 1, (1, 1), False, 0, False)),
+                      m.encode(m.StepReply(1, seq + 1, 0, 1, (1, 1), False, 0, False)),
+                      m.encode(m.StepReply(m.CENTRAL_ID, seq + 1, 1, 1, (1, 1), False, 0, False)),
+                      b"\xff\x00"]
+            inbox = link._wires[2] if link._wires else None
+            assert inbox is not None
+            wait_until(lambda: [forger.put(m.key_step_reply(F, 0), p) for p in forged]
+                       and inbox.qsize() >= len(forged), 20, "the forged replies to arrive")
+        unmatched = rejections.snapshot().get("unmatched_reply", 0)
+        assert unmatched == 0
+        assert _step(client, seq + 1) == seq + 1
+        snap = rejections.snapshot()
+        assert snap["unmatched_reply"] >= 3 and sum(snap.values()) >= len(forged)
+        assert counters["step_timeouts"] == 0 and central.via_main <= seq
+    finally:
+        stop.set()
+        link.close()
+
+
+def test_an_unanswered_pub_sub_step_falls_back_to_the_router(central: _Central) -> None:
+    counters: dict[str, int] = {}
+    rejections, stop = m.Rejections(), threading.Event()
+    link, client = _client(central, counters, rejections, stop)
+    try:
+        wait_until(lambda: link.direct_up or _step(client, 1) < 0, 20, "the direct session")
+        seq = 1 + counters["step_requests"]
+        assert _step(client, seq) == seq and counters["step_direct_pub"] >= 1
+        central.answering.clear()  # central's direct side goes quiet
+        via_main, fallbacks = central.via_main, counters["step_direct_fallbacks"]
+        assert _step(client, seq + 1) == seq + 1  # retried through the router, same seq
+        assert counters["step_direct_fallbacks"] == fallbacks + 1
+        assert central.via_main == via_main + 1 and counters["step_timeouts"] == 1
+    finally:
+        stop.set()
+        link.close()

@@ -23,10 +23,10 @@ from pathlib import Path
 import zenoh
 
 from bench.machine import describe
-from bench.step_rtt import measure, summary
+from bench.step_rtt import measure, measure_pubsub, summary
 from central.defaults import JOURNAL_SYNCS
 from fleet.apps import runner
-from fleet.apps.run_config import StepLinkKind
+from fleet.apps.run_config import SPIN_US, StepLinkKind
 from fleet.core.learner import PRESETS
 from fleet.core.maze import parse_maze
 from fleet.core.sim import run_fleet
@@ -51,12 +51,13 @@ SSSSSSSSSSSSSSSS
 
 def step_round_trip(samples: int, router: str | None = None,
                     zenoh_config: Path | None = None,
-                    journal_sync: Sync = "record", step_link: StepLinkKind = "router"
-                    ) -> dict[str, float]:
+                    journal_sync: Sync = "record", step_link: StepLinkKind = "router",
+                    way: str = "query", spin_us: int = 0) -> dict[str, float]:
     """Median and p99 of StepRequest -> StepReply from a client process to a central process:
     through the run's router (``router``: its endpoint, e.g. ``tls/localhost:PORT`` with a
     ``zenoh_config`` holding the certificates), or with ``step_link="direct"`` to central's own
-    listening session (DESIGN §8 "The direct step link")."""
+    listening session (DESIGN §8 "The direct step link"), there as a query or (``way="pubsub"``)
+    as the agents' steps go, put and received (awaited awake for up to ``spin_us``)."""
     with tempfile.TemporaryDirectory() as tmp:
         maze_file = Path(tmp) / "bench.maze"
         maze_file.write_text(BENCH_MAZE)
@@ -73,7 +74,8 @@ def step_round_trip(samples: int, router: str | None = None,
             to = fleet.step_endpoint if step_link == "direct" else fleet.endpoint
             assert to is not None
             with zenoh.open(client_config([to], zenoh_config)) as client:
-                times = measure(client, cfg.fleet, samples)
+                times = (measure_pubsub(client, cfg.fleet, samples, spin_us=spin_us)
+                         if way == "pubsub" else measure(client, cfg.fleet, samples))
         finally:
             fleet.close()
     return summary(times)
@@ -125,6 +127,29 @@ def fleet_rate(agents: int, trials: int, seed: int, journal_sync: Sync = "record
             "records_per_sync": records / syncs if syncs else nan}
 
 
+#: The ways a step round trip is sampled on each link: (label, way, spin µs).
+RTT_WAYS = {"direct": [("direct pub/sub", "pubsub", 0),
+                       (f"direct pub/sub, awake {SPIN_US} us", "pubsub", SPIN_US),
+                       ("direct query", "query", 0)],
+            "router": [("router query", "query", 0)]}
+
+
+def round_trips(syncs: list[str], links: list[str], samples: int
+                ) -> dict[tuple[str, str], dict[str, float]]:
+    """The step round trip per journal sync mode and way of each link (:data:`RTT_WAYS`)."""
+    rts: dict[tuple[str, str], dict[str, float]] = {}
+    for sync in syncs:
+        for link in links:
+            for label, way, spin_us in RTT_WAYS[link]:
+                rt = rts[sync, label] = step_round_trip(
+                    samples, journal_sync=sync, step_link=link,  # type: ignore[arg-type]
+                    way=way, spin_us=spin_us)
+                print(f"step round trip, journal {sync}, {label}: median "
+                      f"{rt['median_ms']:.3f} ms, p99 {rt['p99_ms']:.3f} ms ({rt['n']} samples)",
+                      flush=True)
+    return rts
+
+
 def sim_rate(agents: int, trials: int, seed: int) -> dict[str, float]:
     maze = parse_maze(BENCH_MAZE, name="bench")
     run_fleet(maze, 1, PRESETS["default"], 1, seed=seed)  # compile
@@ -163,13 +188,7 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--step-link {link!r}: direct or router")
     samples = 500 if a.quick else a.samples
     trials = 2 if a.quick else a.trials
-    rts: dict[tuple[str, str], dict[str, float]] = {}
-    for sync in syncs:
-        for link in links:
-            rt = rts[sync, link] = step_round_trip(samples, journal_sync=sync,  # type: ignore
-                                                   step_link=link)  # type: ignore[arg-type]
-            print(f"step round trip, journal {sync}, {link}: median {rt['median_ms']:.3f} ms, "
-                  f"p99 {rt['p99_ms']:.3f} ms ({rt['n']} samples)", flush=True)
+    rts = round_trips(syncs, links, samples)
     rows: list[Row] = []
     for n in counts:
         s = sim_rate(n, trials, a.seed)
@@ -206,8 +225,10 @@ def report(rts: dict[tuple[str, str], dict[str, float]], rows: list[Row], sample
         "A client process's `StepRequest` query to the central process (grid executor, "
         "exactly-once journal on, with its sync mode) and back, msgpack encode/decode and "
         "validation included: `router` through the run's embedded router, `direct` to "
-        "central's own listening session (DESIGN §8); the first 10 % of samples are dropped as "
-        "warm-up.", "",
+        "central's own listening session (DESIGN §8), as the agents' steps go there (pub/sub: "
+        "put on the agent's request key, received on its reply key; also awaited awake, as one "
+        "agent with a core to spare does) and as a query; the first 10 % of samples are dropped "
+        "as warm-up.", "",
         "| journal sync | step link | samples | median | p99 | mean | target (flush) |",
         "|---|---|---|---|---|---|---|",
     ]

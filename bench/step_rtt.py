@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import queue
 import sys
 import time
 from pathlib import Path
@@ -18,7 +20,7 @@ import numpy as np
 import zenoh
 
 from fleet.wire import messages as m
-from fleet.wire.session import client_config
+from fleet.wire.session import client_config, undeclare_all
 
 
 def measure(session: Any, fleet: str, samples: int, agent: int = 0) -> list[float]:
@@ -50,6 +52,42 @@ def measure(session: Any, fleet: str, samples: int, agent: int = 0) -> list[floa
                 raise RuntimeError(f"step {seq} got no answer")
     finally:
         querier.undeclare()
+    return times
+
+
+def measure_pubsub(session: Any, fleet: str, samples: int, agent: int = 0,
+                   spin_us: int = 0) -> list[float]:
+    """Seconds of each step round trip as the direct step link carries steps (DESIGN §8): the
+    request put on the agent's request key, the reply received on its reply key (awaited awake
+    for up to ``spin_us`` first, as an agent with ``--step-spin-us`` does)."""
+    hello = m.encode(m.Hello(agent, 0))
+    assign = None
+    for r in session.get(m.key_hello(fleet, agent), payload=hello, timeout=10.0):
+        if r.ok is not None:
+            assign = m.decode(bytes(r.ok.payload.to_bytes()), m.Assign)
+    if not isinstance(assign, m.Assign):
+        raise RuntimeError("central did not answer hello")
+    inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    sub = session.declare_subscriber(m.key_step_reply(fleet, agent), inbox.put)
+    pub = session.declare_publisher(m.key_step_request(fleet, agent))
+    spin_s, times = spin_us * 1e-6, []
+    try:
+        for seq in range(assign.last_seq + 1, assign.last_seq + samples + 1):
+            req = m.encode(m.StepRequest(agent, seq, assign.cell, 2))
+            t0 = time.perf_counter()
+            pub.put(req)
+            while time.perf_counter() - t0 < spin_s and inbox.empty():
+                os.sched_yield()
+            try:
+                data = bytes(inbox.get(timeout=2.0).payload.to_bytes())
+            except queue.Empty:
+                raise RuntimeError(f"step {seq} got no answer") from None
+            reply = m.decode(data, m.StepReply, shape=(assign.rows, assign.cols))
+            times.append(time.perf_counter() - t0)
+            if not (isinstance(reply, m.StepReply) and reply.seq == seq):
+                raise RuntimeError(f"step {seq}: not its answer")
+    finally:
+        undeclare_all(sub, pub)
     return times
 
 

@@ -51,9 +51,18 @@ def tcp_endpoint(port: int, host: str = LOCALHOST) -> str:
 _HOST = re.compile(r"[A-Za-z0-9](?:[A-Za-z0-9.\-_]*[A-Za-z0-9])?|\[[0-9A-Fa-f:.%a-z]+\]")
 
 
+_PATH = re.compile(r"/[A-Za-z0-9._\-/]{1,200}")
+
+
 def check_endpoint(endpoint: str) -> str:
-    """``proto/host:port`` or ValueError naming the value."""
+    """``proto/host:port``, or ``unixsock-stream/`` and an absolute path (a Unix socket on this
+    machine), or ValueError naming the value."""
     proto, _, rest = endpoint.partition("/")
+    if proto == "unixsock-stream":
+        if not rest.startswith("/") or not _PATH.fullmatch(rest):
+            raise ValueError(f"endpoint {endpoint!r}: a Unix socket needs an absolute path of "
+                             f"letters, digits and ._-/")
+        return endpoint
     host, _, port = rest.rpartition(":")
     if proto not in ("tcp", "udp", "tls", "quic", "ws") or not host or not port.isdigit():
         raise ValueError(f"endpoint must look like tcp/HOST:PORT, got {endpoint!r}")

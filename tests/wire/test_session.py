@@ -56,9 +56,11 @@ def test_bad_config_inputs(tmp_path: Path) -> None:
     bad.write_text("{ mode: ")
     with pytest.raises(ValueError, match="not valid"):
         build_config({}, bad)
-    for e in ("127.0.0.1:7447", "tcp/127.0.0.1", "foo/x:1"):
+    for e in ("127.0.0.1:7447", "tcp/127.0.0.1", "foo/x:1", "unixsock-stream/rel.sock",
+              "unixsock-stream//tmp/a b.sock"):
         with pytest.raises(ValueError, match="endpoint"):
             check_endpoint(e)
+    assert check_endpoint("unixsock-stream//tmp/s.sock") == "unixsock-stream//tmp/s.sock"
 
 
 def test_free_port_is_bindable() -> None:

@@ -14,6 +14,7 @@ import argparse
 import os
 import sys
 import tempfile
+import threading
 import time
 import uuid
 from importlib.metadata import version
@@ -23,15 +24,17 @@ from pathlib import Path
 import zenoh
 
 from bench.machine import describe
-from bench.step_rtt import measure, measure_pubsub, summary
+from bench.step_rtt import measure, measure_link, summary
 from central.defaults import JOURNAL_SYNCS
+from fleet.agent.step_link import StepLink
 from fleet.apps import runner
 from fleet.apps.run_config import SPIN_US, StepLinkKind
 from fleet.core.learner import PRESETS
 from fleet.core.maze import parse_maze
 from fleet.core.sim import run_fleet
 from fleet.store.journal import Sync
-from fleet.wire.session import client_config
+from fleet.wire import messages as m
+from fleet.wire.session import NetConfig, client_config
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "bench" / "FLEET_RESULTS.md"
@@ -73,12 +76,32 @@ def step_round_trip(samples: int, router: str | None = None,
                 raise RuntimeError("central did not come up")
             to = fleet.step_endpoint if step_link == "direct" else fleet.endpoint
             assert to is not None
-            with zenoh.open(client_config([to], zenoh_config)) as client:
-                times = (measure_pubsub(client, cfg.fleet, samples, spin_us=spin_us)
-                         if way == "pubsub" else measure(client, cfg.fleet, samples))
+            if way == "pubsub":  # as an agent's link makes it: its router session beside
+                times = _link_round_trips(fleet, samples, spin_us, zenoh_config)
+            else:
+                with zenoh.open(client_config([to], zenoh_config)) as client:
+                    times = measure(client, cfg.fleet, samples)
         finally:
             fleet.close()
     return summary(times)
+
+
+def _link_round_trips(fleet: runner.Fleet, samples: int, spin_us: int,
+                      zenoh_config: Path | None) -> list[float]:
+    assert fleet.step_endpoint is not None
+    net = NetConfig(connect=(fleet.endpoint,), zenoh_config=zenoh_config)
+    stop = threading.Event()
+    with zenoh.open(client_config([fleet.endpoint], zenoh_config)) as main:
+        link = StepLink(main, net, (fleet.step_endpoint,), stop, {}, spin_us,
+                        pubsub=(m.key_step(fleet.config.fleet, 0),
+                                m.key_step_request(fleet.config.fleet, 0),
+                                m.key_step_reply(fleet.config.fleet, 0)))
+        link.start()
+        try:
+            return measure_link(link, fleet.config.fleet, samples)
+        finally:
+            stop.set()
+            link.close()
 
 
 def fleet_rate(agents: int, trials: int, seed: int, journal_sync: Sync = "record",

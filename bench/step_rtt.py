@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import queue
 import sys
 import time
 from pathlib import Path
@@ -19,8 +17,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from fleet.agent.step_link import StepLink
 from fleet.wire import messages as m
-from fleet.wire.session import client_config, undeclare_all
+from fleet.wire.session import client_config
 
 
 def measure(session: Any, fleet: str, samples: int, agent: int = 0) -> list[float]:
@@ -55,39 +54,37 @@ def measure(session: Any, fleet: str, samples: int, agent: int = 0) -> list[floa
     return times
 
 
-def measure_pubsub(session: Any, fleet: str, samples: int, agent: int = 0,
-                   spin_us: int = 0) -> list[float]:
-    """Seconds of each step round trip as the direct step link carries steps (DESIGN §8): the
-    request put on the agent's request key, the reply received on its reply key (awaited awake
-    for up to ``spin_us`` first, as an agent with ``--step-spin-us`` does)."""
+def measure_link(link: StepLink, fleet: str, samples: int, agent: int = 0) -> list[float]:
+    """Seconds of each step round trip as an agent's :class:`StepLink` makes it (DESIGN §8 "The
+    direct step link": pub/sub on the direct session, awaited awake for the link's spin), once
+    its direct session is up: the steps before it went through the router are left out."""
     hello = m.encode(m.Hello(agent, 0))
     assign = None
-    for r in session.get(m.key_hello(fleet, agent), payload=hello, timeout=10.0):
+    for r in link.get(m.key_hello(fleet, agent), hello, 10.0):
         if r.ok is not None:
             assign = m.decode(bytes(r.ok.payload.to_bytes()), m.Assign)
     if not isinstance(assign, m.Assign):
         raise RuntimeError("central did not answer hello")
-    inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
-    sub = session.declare_subscriber(m.key_step_reply(fleet, agent), inbox.put)
-    pub = session.declare_publisher(m.key_step_request(fleet, agent))
-    spin_s, times = spin_us * 1e-6, []
-    try:
-        for seq in range(assign.last_seq + 1, assign.last_seq + samples + 1):
-            req = m.encode(m.StepRequest(agent, seq, assign.cell, 2))
-            t0 = time.perf_counter()
-            pub.put(req)
-            while time.perf_counter() - t0 < spin_s and inbox.empty():
-                os.sched_yield()
-            try:
-                data = bytes(inbox.get(timeout=2.0).payload.to_bytes())
-            except queue.Empty:
-                raise RuntimeError(f"step {seq} got no answer") from None
-            reply = m.decode(data, m.StepReply, shape=(assign.rows, assign.cols))
-            times.append(time.perf_counter() - t0)
-            if not (isinstance(reply, m.StepReply) and reply.seq == seq):
-                raise RuntimeError(f"step {seq}: not its answer")
-    finally:
-        undeclare_all(sub, pub)
+    key, seq, times = m.key_step(fleet, agent), assign.last_seq, []
+    deadline = time.monotonic() + 60
+    while len(times) < samples:
+        seq += 1
+        direct = link.counters["step_direct_pub"]
+        req = m.encode(m.StepRequest(agent, seq, assign.cell, 2))
+        t0 = time.perf_counter()
+        reply = None
+        for r in link.get(key, req, 2.0):
+            if r.ok is not None:
+                reply = m.decode(bytes(r.ok.payload.to_bytes()), m.StepReply,
+                                 shape=(assign.rows, assign.cols))
+                break
+        dt = time.perf_counter() - t0
+        if not (isinstance(reply, m.StepReply) and reply.seq == seq):
+            raise RuntimeError(f"step {seq} got no answer")
+        if link.counters["step_direct_pub"] > direct:
+            times.append(dt)
+        elif time.monotonic() > deadline:
+            raise RuntimeError("the direct step link never came up")
     return times
 
 

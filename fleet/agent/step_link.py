@@ -14,9 +14,12 @@ On the direct session a step goes as pub/sub, not as a query (``pubsub``: the st
 and the agent's request and reply keys): the request is put on the agent's request key, central's
 subscriber answers it through the step queryable's own handler and puts the reply on the agent's
 reply key, which this link's subscriber receives; a zenoh query costs about twice a put each
-way (BENCHMARKS.md "The direct step link and waiting awake"). No reply within the query's
-timeout is an unanswered query: the retry goes through the router. Replies left over from an
-earlier step (late, or forged) come first, and the step client counts them unmatched.
+way (BENCHMARKS.md "The direct step link and waiting awake"). The replies are received into a
+zenoh channel (filled without Python's lock: a thread waiting awake does not hold it up); a
+channel's wait has no timeout, so a watchdog thread wakes one that outlives its deadline with
+an empty sample put to this session only. No reply within the query's timeout is an
+unanswered query: the retry goes through the router. Replies left over from an earlier step
+(late, or forged) come first, and the step client counts them unmatched.
 
 With ``spin_us`` the agent waits for a reply awake (polling, yielding the CPU to any other
 runnable process) for up to that long before it sleeps: a sleeping thread is woken late.
@@ -25,7 +28,6 @@ runnable process) for up to that long before it sleeps: a sleeping thread is wok
 from __future__ import annotations
 
 import os
-import queue
 import threading
 import time
 from collections.abc import Iterator
@@ -43,6 +45,10 @@ CHECK_S = 0.5
 #: the agent stops, so the link is back within about a second of central listening again.
 OPEN_TIMEOUT_MS = 500
 RETRY_S = 0.5
+#: How often a wait for a pub/sub reply is looked at (it ends at most this late, seconds), and
+#: how many received replies wait to be read.
+WAKE_S = 0.05
+RING = 64
 
 
 class StepLink:
@@ -63,9 +69,9 @@ class StepLink:
                      "step_direct_reopened", "step_spin_answers"):
             counters.setdefault(name, 0)
         self._direct: Any = None
-        #: (direct session, its request publisher, its received replies), set before the
-        #: session is handed over.
-        self._wires: tuple[Any, Any, queue.SimpleQueue[Any]] | None = None
+        #: The direct session's pub/sub step, set before the session is handed over.
+        self._wires: _Wires | None = None
+        self._watchdog: threading.Thread | None = None
         self._up = False
         self._next_check = 0.0
         self._closed = threading.Event()
@@ -82,6 +88,9 @@ class StepLink:
         ``old``: a session that lost central (closed with the link)."""
         if old is not None:
             self._dead.append(old)
+        if self.endpoints and self.pubsub is not None and self._watchdog is None:
+            self._watchdog = threading.Thread(target=self._watch, name="step-watch", daemon=True)
+            self._watchdog.start()
         if self.endpoints and not self._opening:
             self._opening = True
             self._thread = threading.Thread(target=self._open, name="step-link", daemon=True)
@@ -108,16 +117,27 @@ class StepLink:
         """``session`` with the pub/sub step's publisher and reply subscriber declared (None,
         the session closed, when that fails)."""
         assert self.pubsub is not None
-        _, request_key, reply_key = self.pubsub
-        inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
         try:
-            pub = session.declare_publisher(request_key)
-            session.declare_subscriber(reply_key, inbox.put)  # undeclared with the session
+            self._wires = _Wires(session, *self.pubsub[1:])
         except Exception:
             close_quietly(session)
             return None
-        self._wires = (session, pub, inbox)
         return session
+
+    def _watch(self) -> None:
+        """Wake a wait for a pub/sub reply that outlived its deadline (or the agent's stop):
+        an empty sample put on the reply key, to this session only (a channel's ``recv`` has no
+        timeout of its own)."""
+        while not self._closed.wait(WAKE_S):
+            wires = self._wires
+            due = None if wires is None else wires.waiting
+            if due is not None and (time.perf_counter() >= due or self.stop.is_set()):
+                assert wires is not None
+                try:
+                    wires.session.put(wires.reply_key, b"",
+                                      allowed_destination=zenoh.Locality.SESSION_LOCAL)
+                except Exception:  # a closed session: its channel has ended the wait
+                    pass
 
     def _pick(self) -> Any:
         direct = self._direct
@@ -144,7 +164,7 @@ class StepLink:
             self.counters["step_direct"] += 1
             wires = self._wires
             if self.pubsub is not None and key == self.pubsub[0] and wires is not None \
-                    and wires[0] is session:
+                    and wires.session is session:
                 yield from self._publish(wires, payload, timeout)
                 return
         answered = False
@@ -161,26 +181,22 @@ class StepLink:
             self._next_check = time.monotonic() + CHECK_S
             self.counters["step_direct_fallbacks"] += 1
 
-    def _publish(self, wires: tuple[Any, Any, queue.SimpleQueue[Any]], payload: bytes,
-                 timeout: float) -> Iterator[Any]:
+    def _publish(self, wires: _Wires, payload: bytes, timeout: float) -> Iterator[Any]:
         """The step as pub/sub: put the request, then the replies received (the ones left over
         from earlier steps first) until ``timeout``; none after the put is a fallback."""
-        _, pub, inbox = wires
         stale = []
-        while not inbox.empty():
-            stale.append(inbox.get_nowait())
+        while (sample := wires.sub.try_recv()) is not None:
+            if len(sample.payload) > 0:  # an empty one: a wake-up that came late
+                stale.append(sample)
         self.counters["step_direct_pub"] += 1
-        pub.put(payload)
+        wires.pub.put(payload)
         for sample in stale:
             yield _Reply(sample)
         start = time.perf_counter()
         deadline = start + timeout
         spin_end = min(deadline, start + self.spin_s)
         answered = False
-        while True:
-            sample = self._await(inbox, spin_end, deadline)
-            if sample is None:
-                break
+        while (sample := self._await(wires, spin_end, deadline)) is not None:
             answered = True
             yield _Reply(sample)
         if not answered:  # the retry goes through the router
@@ -188,20 +204,33 @@ class StepLink:
             self._next_check = time.monotonic() + CHECK_S
             self.counters["step_direct_fallbacks"] += 1
 
-    def _await(self, inbox: queue.SimpleQueue[Any], spin_end: float,
-               deadline: float) -> Any:
-        """The next received reply: awaited awake until ``spin_end``, then asleep until
-        ``deadline``; None when none came."""
+    def _await(self, wires: _Wires, spin_end: float, deadline: float) -> Any:
+        """The next reply received: awaited awake until ``spin_end`` (the channel is filled
+        without Python's lock, so a spinning thread does not hold it up), then asleep until
+        ``deadline`` (woken by :meth:`_watch`); None when none came."""
+        sub = wires.sub
         while time.perf_counter() < spin_end:
-            if not inbox.empty():
+            sample = sub.try_recv()
+            if sample is not None and len(sample.payload) > 0:
                 self.counters["step_spin_answers"] += 1
-                return inbox.get_nowait()
+                return sample
             os.sched_yield()  # any other runnable process goes first
-        rest = deadline - time.perf_counter()
-        try:
-            return inbox.get(timeout=rest) if rest > 0 else inbox.get_nowait()
-        except queue.Empty:
-            return None
+        while True:
+            sample = sub.try_recv()
+            if sample is None:
+                if time.perf_counter() >= deadline or self.stop.is_set():
+                    return None
+                wires.waiting = deadline
+                try:
+                    sample = sub.recv()
+                except Exception:  # the session closed under the wait
+                    return None
+                finally:
+                    wires.waiting = None
+            if len(sample.payload) > 0:
+                return sample
+            if time.perf_counter() >= deadline:  # the watchdog's wake-up
+                return None
 
     def _spin(self, handler: Any) -> Iterator[Any]:
         """The replies in ``handler``, the first one awaited awake for up to ``spin_s`` (a
@@ -229,14 +258,27 @@ class StepLink:
         """Close the direct session; an attempt to open one in progress is waited for first (a
         thread left inside zenoh's open while the interpreter exits aborts the process)."""
         self._closed.set()
-        thread = self._thread
-        if thread is not None:
-            thread.join(OPEN_TIMEOUT_MS / 1000 + 1.0)
+        for thread in (self._thread, self._watchdog):
+            if thread is not None:
+                thread.join(OPEN_TIMEOUT_MS / 1000 + 1.0)
         for session in (self._direct, *self._dead):
             close_quietly(session)
         self._direct = None
         self._wires = None
         self._dead.clear()
+
+
+class _Wires:
+    """The pub/sub step on a direct session: the agent's request publisher and the subscriber
+    of its reply key, whose samples wait in a ring (a flood of forged ones pushes out the
+    oldest, never blocks zenoh); ``waiting``: the deadline of a ``recv`` under way."""
+
+    def __init__(self, session: Any, request_key: str, reply_key: str) -> None:
+        self.session = session
+        self.reply_key = reply_key
+        self.pub = session.declare_publisher(request_key)
+        self.sub = session.declare_subscriber(reply_key, zenoh.handlers.RingChannel(RING))
+        self.waiting: float | None = None
 
 
 class _Reply:

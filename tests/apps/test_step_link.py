@@ -347,25 +347,27 @@ def test_steps_go_as_pub_sub_once_direct_and_forged_replies_are_unmatched(
         while not link.direct_up or counters["step_direct_pub"] == 0:  # the session opens
             assert _step(client, seq) == seq and seq < 2000, "the direct session never opened"
             seq += 1
-        pub_before = counters["step_direct_pub"]
+        pub_before, main_before = counters["step_direct_pub"], central.via_main
         assert _step(client, seq) == seq and counters["step_direct_pub"] == pub_before + 1
         # Forged or late replies on the agent's reply key: an older seq, another sender,
-        # another agent, garbage. Each is handed to the client before the step's own reply.
+        # another agent, garbage. Each is handed to the client beside the step's own reply and
+        # counted, the step answered all the same.
         with zenoh.open(client_config([central.direct_ep])) as forger:
             forged = [m.encode(m.StepReply(m.CENTRAL_ID, seq, 0, 1, (1, 1), False, 0, False)),
-                      m.encode(m.StepReply(1, seq + 1, 0, 1, (1, 1), False, 0, False)),
-                      m.encode(m.StepReply(m.CENTRAL_ID, seq + 1, 1, 1, (1, 1), False, 0, False)),
+                      m.encode(m.StepReply(1, 10**6, 0, 1, (1, 1), False, 0, False)),
+                      m.encode(m.StepReply(m.CENTRAL_ID, 10**6, 1, 1, (1, 1), False, 0, False)),
                       b"\xff\x00"]
-            inbox = link._wires[2] if link._wires else None
-            assert inbox is not None
-            wait_until(lambda: [forger.put(m.key_step_reply(F, 0), p) for p in forged]
-                       and inbox.qsize() >= len(forged), 20, "the forged replies to arrive")
-        unmatched = rejections.snapshot().get("unmatched_reply", 0)
-        assert unmatched == 0
-        assert _step(client, seq + 1) == seq + 1
-        snap = rejections.snapshot()
-        assert snap["unmatched_reply"] >= 3 and sum(snap.values()) >= len(forged)
-        assert counters["step_timeouts"] == 0 and central.via_main <= seq
+
+            def forge_and_step() -> bool:
+                nonlocal seq
+                for p in forged:
+                    forger.put(m.key_step_reply(F, 0), p)
+                seq += 1
+                assert _step(client, seq) == seq
+                snap = rejections.snapshot()
+                return snap.get("unmatched_reply", 0) >= 3 and sum(snap.values()) >= 4
+            wait_until(forge_and_step, 30, "the forged replies to be counted")
+        assert counters["step_timeouts"] == 0 and central.via_main == main_before
     finally:
         stop.set()
         link.close()

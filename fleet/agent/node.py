@@ -26,14 +26,16 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from fleet.agent.ckpt_writer import CheckpointWriter
 from fleet.agent.config import AgentConfig
 from fleet.agent.leg_log import LegLog, leg_log_path, read_legs
 from fleet.agent.result import write_result
-from fleet.agent.resume import check_state, check_tables_finite
+from fleet.agent.resume import check_tables_finite, read_resume_state
 from fleet.agent.shed import Shedder
 from fleet.agent.step_client import ZenohStepClient
 from fleet.agent.step_link import StepLink
@@ -41,7 +43,6 @@ from fleet.core.agents import Agent, make_agent
 from fleet.core.driver import Driver, StepResult
 from fleet.core.grid import on_grid, step_cell
 from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
-from fleet.store.checkpoint import load_checkpoint, write_checkpoint
 from fleet.wire import messages as m
 from fleet.wire import view_messages as vm
 from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
@@ -56,21 +57,6 @@ COUNTERS = ("step_requests", "step_retries", "step_requests_lost", "step_replies
             "step_timeouts", "step_refusals", "paused", "idle_planning_updates", "coop_sent",
             "coop_lost", "coop_received", "coop_applied", "resumed_from_seq", "resyncs",
             "checkpoint_failures", "leg_log_failures", "coop_bytes_sent", "coop_bytes_received")
-
-
-def read_resume_state(config: AgentConfig) -> dict[str, Any] | None:
-    """The checkpoint state ``config`` resumes from (None when not resuming), validated whole;
-    a bad generation falls back to the previous one with a warning; none usable raises
-    :class:`fleet.store.checkpoint.CheckpointError` (one line, exit 2)."""
-    if not config.resume:
-        return None
-    assert config.checkpoint is not None
-    k = config.agent_id
-    ckpt, used = load_checkpoint(
-        config.checkpoint, check=lambda st: check_state(st, k, config.learner),
-        warn=lambda text: print(f"agent {k}: {text}", file=sys.stderr, flush=True))
-    print(f"agent {k}: resuming from {used} (seq {ckpt['seq']})", flush=True)
-    return ckpt
 
 
 class AgentNode:
@@ -90,6 +76,8 @@ class AgentNode:
         self.shedder = Shedder(self.id, lambda: self.n_agents, self.rejections)
         #: The finished legs' counters, appended as they end (None: kept in the learner).
         self.leg_log = None if config.result is None else LegLog(leg_log_path(config.result))
+        self._ckpt = CheckpointWriter(config.checkpoint or Path(), self.leg_log,
+                                      self._checkpoint_failed)
         self._legs_before: dict[str, int] = {}
         self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0) | {"resumed_from_seq": -1}
         self._said_at = -1e9
@@ -129,8 +117,7 @@ class AgentNode:
         self._last_progress = 0.0
         self._last_view = -1e9
         self.view_seq = time.time_ns() // 1000  # increasing, also across restarts
-        self.view_off = False
-        """Set once the grid turned out too large for the live view's tables."""
+        self.view_off = False  # set once the grid is too large for the live view's tables
         self._since_ckpt = 0
         #: time.monotonic() of this process's first and last answered real step (the result
         #: file's ``stepping``: a fleet's rate while it steps, start-up and exit left out).
@@ -327,24 +314,26 @@ class AgentNode:
                 "counters": dict(self.counters), "rejections": self.rejections.snapshot(),
                 "trials": self.config.trials, "time": time.time()}
 
-    def checkpoint(self) -> None:
-        if self.config.checkpoint is not None and self.learner is not None:
-            try:
-                check_tables_finite(self.learner)
-            except ValueError as exc:  # never write a state nobody could resume from
-                print(f"agent {self.id}: checkpoint not written: {exc}", file=sys.stderr,
-                      flush=True)
-                return
-            try:
-                if self.leg_log is not None:
-                    self.leg_log.sync()  # every leg the checkpoint counts is on disk first
-                write_checkpoint(self.config.checkpoint, self.state())
-            except OSError as exc:  # a full disk: the previous generation stays, and so does
-                self.counters["checkpoint_failures"] += 1  # the learner, in memory
-                self._say(f"agent {self.id}: checkpoint not written ({exc.strerror or exc}); "
-                          f"the previous one stands, the next is tried at the next leg end")
-                return
-            self._since_ckpt = 0
+    def checkpoint(self, wait: bool = False) -> None:
+        """The state to the checkpoint writer (DESIGN §12); ``wait``: until it is written."""
+        if self.config.checkpoint is None or self.learner is None:
+            return
+        try:
+            check_tables_finite(self.learner)
+        except ValueError as exc:  # never write a state nobody could resume from
+            print(f"agent {self.id}: checkpoint not written: {exc}", file=sys.stderr, flush=True)
+            return
+        self._ckpt.submit(self.state())
+        self._since_ckpt = 0
+        if wait:
+            self._ckpt.wait()
+
+    def _checkpoint_failed(self, exc: OSError) -> None:
+        """A full disk (the writer's thread): the previous one stands, and the learner too."""
+        self.counters["checkpoint_failures"] += 1
+        self._since_ckpt = max(self._since_ckpt, self.config.checkpoint_every)
+        self._say(f"agent {self.id}: checkpoint not written ({exc.strerror or exc}); "
+                  f"the previous one stands, the next is tried at the next leg end")
 
     def all_counters(self) -> dict[str, int]:
         out = {k: v for k, v in self.counters.items() if v >= 0}
@@ -473,7 +462,7 @@ class AgentNode:
             self.publish_view()
         unfinished = driver.unfinished[0]
         done = a.legs_done >= cfg.trials or unfinished
-        self.checkpoint()
+        self.checkpoint(wait=True)
         if done:
             self.client.leave(self.seq)
         self.publish_progress(force=True, finished=done, leg=a.leg if unfinished else None)
@@ -490,6 +479,7 @@ class AgentNode:
     def close(self) -> None:
         for link in (self.disc_link, self.value_link):
             link.close()
+        self._ckpt.close()  # before the leg log it syncs
         if self.leg_log is not None:
             self.leg_log.close()
         undeclare_all(*self._decls, self._token)

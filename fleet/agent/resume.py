@@ -10,13 +10,16 @@ learner. No non-finite value reaches a table from a file.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from fleet.agent.config import AgentConfig
 from fleet.core.agents import Agent, make_agent, upgrade_state
 from fleet.core.learner import LearnerConfig, agent_rng
+from fleet.store.checkpoint import load_checkpoint
 from fleet.wire import messages as m
 
 _FLOAT_TABLES = ("E", "W", "w", "Q", "prio")
@@ -129,3 +132,18 @@ def check_tables_finite(learner: Agent) -> None:
         t = getattr(learner, k, None)
         if t is not None and not np.isfinite(t).all():
             raise ValueError(f"learner.{k} holds non-finite values")
+
+
+def read_resume_state(config: AgentConfig) -> dict[str, Any] | None:
+    """The checkpoint state ``config`` resumes from (None when not resuming), validated whole;
+    a bad generation falls back to the previous one with a warning; none usable raises
+    :class:`fleet.store.checkpoint.CheckpointError` (one line, exit 2)."""
+    if not config.resume:
+        return None
+    assert config.checkpoint is not None
+    k = config.agent_id
+    ckpt, used = load_checkpoint(
+        config.checkpoint, check=lambda st: check_state(st, k, config.learner),
+        warn=lambda text: print(f"agent {k}: {text}", file=sys.stderr, flush=True))
+    print(f"agent {k}: resuming from {used} (seq {ckpt['seq']})", flush=True)
+    return ckpt

@@ -183,7 +183,8 @@ class StepLink:
 
     def _publish(self, wires: _Wires, payload: bytes, timeout: float) -> Iterator[Any]:
         """The step as pub/sub: put the request, then the replies received (the ones left over
-        from earlier steps first) until ``timeout``; none after the put is a fallback."""
+        from earlier steps first) until ``timeout``. Still asked for more at the deadline, no
+        reply answered the step (none came, or only stray or forged ones): a fallback."""
         stale = []
         while (sample := wires.sub.try_recv()) is not None:
             if len(sample.payload) > 0:  # an empty one: a wake-up that came late
@@ -195,14 +196,11 @@ class StepLink:
         start = time.perf_counter()
         deadline = start + timeout
         spin_end = min(deadline, start + self.spin_s)
-        answered = False
         while (sample := self._await(wires, spin_end, deadline)) is not None:
-            answered = True
             yield _Reply(sample)
-        if not answered:  # the retry goes through the router
-            self._up = False
-            self._next_check = time.monotonic() + CHECK_S
-            self.counters["step_direct_fallbacks"] += 1
+        self._up = False  # the retry goes through the router
+        self._next_check = time.monotonic() + CHECK_S
+        self.counters["step_direct_fallbacks"] += 1
 
     def _await(self, wires: _Wires, spin_end: float, deadline: float) -> Any:
         """The next reply received: awaited awake until ``spin_end`` (the channel is filled

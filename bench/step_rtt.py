@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from fleet.agent.step_link import StepLink
 from fleet.wire import messages as m
 from fleet.wire.session import client_config
 
@@ -50,6 +51,40 @@ def measure(session: Any, fleet: str, samples: int, agent: int = 0) -> list[floa
                 raise RuntimeError(f"step {seq} got no answer")
     finally:
         querier.undeclare()
+    return times
+
+
+def measure_link(link: StepLink, fleet: str, samples: int, agent: int = 0) -> list[float]:
+    """Seconds of each step round trip as an agent's :class:`StepLink` makes it (DESIGN §8 "The
+    direct step link": pub/sub on the direct session, awaited awake for the link's spin), once
+    its direct session is up: the steps before it went through the router are left out."""
+    hello = m.encode(m.Hello(agent, 0))
+    assign = None
+    for r in link.get(m.key_hello(fleet, agent), hello, 10.0):
+        if r.ok is not None:
+            assign = m.decode(bytes(r.ok.payload.to_bytes()), m.Assign)
+    if not isinstance(assign, m.Assign):
+        raise RuntimeError("central did not answer hello")
+    key, seq, times = m.key_step(fleet, agent), assign.last_seq, []
+    deadline = time.monotonic() + 60
+    while len(times) < samples:
+        seq += 1
+        direct = link.counters["step_direct_pub"]
+        req = m.encode(m.StepRequest(agent, seq, assign.cell, 2))
+        t0 = time.perf_counter()
+        reply = None
+        for r in link.get(key, req, 2.0):
+            if r.ok is not None:
+                reply = m.decode(bytes(r.ok.payload.to_bytes()), m.StepReply,
+                                 shape=(assign.rows, assign.cols))
+                break
+        dt = time.perf_counter() - t0
+        if not (isinstance(reply, m.StepReply) and reply.seq == seq):
+            raise RuntimeError(f"step {seq} got no answer")
+        if link.counters["step_direct_pub"] > direct:
+            times.append(dt)
+        elif time.monotonic() > deadline:
+            raise RuntimeError("the direct step link never came up")
     return times
 
 

@@ -26,14 +26,16 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
+from fleet.agent.ckpt_writer import CheckpointWriter
 from fleet.agent.config import AgentConfig
 from fleet.agent.leg_log import LegLog, leg_log_path, read_legs
 from fleet.agent.result import write_result
-from fleet.agent.resume import check_state, check_tables_finite
+from fleet.agent.resume import check_tables_finite, read_resume_state
 from fleet.agent.shed import Shedder
 from fleet.agent.step_client import ZenohStepClient
 from fleet.agent.step_link import StepLink
@@ -41,7 +43,6 @@ from fleet.core.agents import Agent, make_agent
 from fleet.core.driver import Driver, StepResult
 from fleet.core.grid import on_grid, step_cell
 from fleet.core.learner import Discovery, DiscoveryKind, LegStats, Message, agent_rng
-from fleet.store.checkpoint import load_checkpoint, write_checkpoint
 from fleet.wire import messages as m
 from fleet.wire import view_messages as vm
 from fleet.wire.session import LossSpec, LossyLink, loss_rng, undeclare_all
@@ -56,21 +57,6 @@ COUNTERS = ("step_requests", "step_retries", "step_requests_lost", "step_replies
             "step_timeouts", "step_refusals", "paused", "idle_planning_updates", "coop_sent",
             "coop_lost", "coop_received", "coop_applied", "resumed_from_seq", "resyncs",
             "checkpoint_failures", "leg_log_failures", "coop_bytes_sent", "coop_bytes_received")
-
-
-def read_resume_state(config: AgentConfig) -> dict[str, Any] | None:
-    """The checkpoint state ``config`` resumes from (None when not resuming), validated whole;
-    a bad generation falls back to the previous one with a warning; none usable raises
-    :class:`fleet.store.checkpoint.CheckpointError` (one line, exit 2)."""
-    if not config.resume:
-        return None
-    assert config.checkpoint is not None
-    k = config.agent_id
-    ckpt, used = load_checkpoint(
-        config.checkpoint, check=lambda st: check_state(st, k, config.learner),
-        warn=lambda text: print(f"agent {k}: {text}", file=sys.stderr, flush=True))
-    print(f"agent {k}: resuming from {used} (seq {ckpt['seq']})", flush=True)
-    return ckpt
 
 
 class AgentNode:
@@ -90,6 +76,8 @@ class AgentNode:
         self.shedder = Shedder(self.id, lambda: self.n_agents, self.rejections)
         #: The finished legs' counters, appended as they end (None: kept in the learner).
         self.leg_log = None if config.result is None else LegLog(leg_log_path(config.result))
+        self._ckpt = CheckpointWriter(config.checkpoint or Path(), self.leg_log,
+                                      self._checkpoint_failed)
         self._legs_before: dict[str, int] = {}
         self.counters: dict[str, int] = dict.fromkeys(COUNTERS, 0) | {"resumed_from_seq": -1}
         self._said_at = -1e9
@@ -101,15 +89,13 @@ class AgentNode:
         self._zenoh = zenoh
         step_rng = loss_rng(config.seed, config.run, config.agent_id, CHANNEL_STEP)
         self.step_link = LossyLink(lambda b: None, LossSpec(loss=config.step_loss), step_rng)
-        self.disc_link = LossyLink(
-            lambda b: self._put(m.key_discovery(self.fleet, self.id), b), config.coop_loss,
-            loss_rng(config.seed, config.run, config.agent_id, CHANNEL_DISCOVERY))
-        self.value_link = LossyLink(
-            lambda b: self._put(m.key_value(self.fleet, self.id), b), config.coop_loss,
-            loss_rng(config.seed, config.run, config.agent_id, CHANNEL_VALUE))
+        coop_pubs = self._coop_links()
         #: Where the step queries go: central's direct step link when it is up (DESIGN §8).
+        f, k = self.fleet, self.id
         self.steps = StepLink(session, config.net, config.step_connect, self.stop,
-                              self.counters, config.step_spin_us)
+                              self.counters, config.step_spin_us, pubsub=(
+                                  m.key_step(f, k), m.key_step_request(f, k),
+                                  m.key_step_reply(f, k)))
         self.client = ZenohStepClient(
             self.steps, self.fleet, self.id, timeout_s=config.step_timeout_s,
             backoff_min_s=config.backoff_min_s, backoff_max_s=config.backoff_max_s,
@@ -119,6 +105,7 @@ class AgentNode:
             counters=self.counters, rejections=self.rejections,
             central_alive=lambda: self.central_alive, on_pause=self._learn_alone)
         self._decls = [
+            *coop_pubs,
             session.declare_subscriber(m.key_discovery(self.fleet),
                                        lambda s: self._on_coop(CHANNEL_DISCOVERY, s)),
             session.declare_subscriber(m.key_value(self.fleet),
@@ -130,12 +117,26 @@ class AgentNode:
         self._last_progress = 0.0
         self._last_view = -1e9
         self.view_seq = time.time_ns() // 1000  # increasing, also across restarts
-        self.view_off = False
-        """Set once the grid turned out too large for the live view's tables."""
+        self.view_off = False  # set once the grid is too large for the live view's tables
         self._since_ckpt = 0
         #: time.monotonic() of this process's first and last answered real step (the result
         #: file's ``stepping``: a fleet's rate while it steps, start-up and exit left out).
         self.stepping: list[float] = []
+
+    def _coop_links(self) -> list[Any]:
+        """Set up the discovery and value channels (seeded loss, DESIGN §8); their publishers
+        (REMOTE only: an agent never hears its own messages, so one with its id is a forgery)."""
+        cfg, remote = self.config, self._zenoh.Locality.REMOTE
+        pubs = [self.session.declare_publisher(key(self.fleet, self.id),
+                                               allowed_destination=remote)
+                for key in (m.key_discovery, m.key_value)]
+        self.disc_link = LossyLink(
+            lambda b: self._put(pubs[0], b), cfg.coop_loss,
+            loss_rng(cfg.seed, cfg.run, cfg.agent_id, CHANNEL_DISCOVERY))
+        self.value_link = LossyLink(
+            lambda b: self._put(pubs[1], b), cfg.coop_loss,
+            loss_rng(cfg.seed, cfg.run, cfg.agent_id, CHANNEL_VALUE))
+        return pubs
 
     def use_learner(self, learner: Agent, agents: int) -> None:
         """Run ``learner`` in a fleet of ``agents`` on a grid of the learner's shape (:meth:`join`
@@ -171,9 +172,11 @@ class AgentNode:
         return self.client.n_agents
 
     # -- network callbacks (no zenoh calls, no tables: just queue) ------------------------------
-    def _put(self, key: str, data: bytes) -> None:
-        # REMOTE only: an agent never hears its own messages, so one with its id is a forgery.
-        self.session.put(key, data, allowed_destination=self._zenoh.Locality.REMOTE)
+    def _put(self, pub: Any, data: bytes) -> None:
+        # A fleet of one has no teammate to tell (DESIGN §8): nothing goes out, and the
+        # counters stay what they are in any fleet.
+        if self.n_agents > 1:
+            pub.put(data)
         self.counters["coop_bytes_sent"] += len(data)
 
     def _on_coop(self, channel: int, sample: Any) -> None:
@@ -311,24 +314,26 @@ class AgentNode:
                 "counters": dict(self.counters), "rejections": self.rejections.snapshot(),
                 "trials": self.config.trials, "time": time.time()}
 
-    def checkpoint(self) -> None:
-        if self.config.checkpoint is not None and self.learner is not None:
-            try:
-                check_tables_finite(self.learner)
-            except ValueError as exc:  # never write a state nobody could resume from
-                print(f"agent {self.id}: checkpoint not written: {exc}", file=sys.stderr,
-                      flush=True)
-                return
-            try:
-                if self.leg_log is not None:
-                    self.leg_log.sync()  # every leg the checkpoint counts is on disk first
-                write_checkpoint(self.config.checkpoint, self.state())
-            except OSError as exc:  # a full disk: the previous generation stays, and so does
-                self.counters["checkpoint_failures"] += 1  # the learner, in memory
-                self._say(f"agent {self.id}: checkpoint not written ({exc.strerror or exc}); "
-                          f"the previous one stands, the next is tried at the next leg end")
-                return
-            self._since_ckpt = 0
+    def checkpoint(self, wait: bool = False) -> None:
+        """The state to the checkpoint writer (DESIGN §12); ``wait``: until it is written."""
+        if self.config.checkpoint is None or self.learner is None:
+            return
+        try:
+            check_tables_finite(self.learner)
+        except ValueError as exc:  # never write a state nobody could resume from
+            print(f"agent {self.id}: checkpoint not written: {exc}", file=sys.stderr, flush=True)
+            return
+        self._ckpt.submit(self.state())
+        self._since_ckpt = 0
+        if wait:
+            self._ckpt.wait()
+
+    def _checkpoint_failed(self, exc: OSError) -> None:
+        """A full disk (the writer's thread): the previous one stands, and the learner too."""
+        self.counters["checkpoint_failures"] += 1
+        self._since_ckpt = max(self._since_ckpt, self.config.checkpoint_every)
+        self._say(f"agent {self.id}: checkpoint not written ({exc.strerror or exc}); "
+                  f"the previous one stands, the next is tried at the next leg end")
 
     def all_counters(self) -> dict[str, int]:
         out = {k: v for k, v in self.counters.items() if v >= 0}
@@ -457,7 +462,7 @@ class AgentNode:
             self.publish_view()
         unfinished = driver.unfinished[0]
         done = a.legs_done >= cfg.trials or unfinished
-        self.checkpoint()
+        self.checkpoint(wait=True)
         if done:
             self.client.leave(self.seq)
         self.publish_progress(force=True, finished=done, leg=a.leg if unfinished else None)
@@ -474,6 +479,7 @@ class AgentNode:
     def close(self) -> None:
         for link in (self.disc_link, self.value_link):
             link.close()
+        self._ckpt.close()  # before the leg log it syncs
         if self.leg_log is not None:
             self.leg_log.close()
         undeclare_all(*self._decls, self._token)

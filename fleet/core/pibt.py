@@ -30,9 +30,9 @@ A pushed robot is answered ``MOVED`` with the cell it was moved to (the step con
 into another neighbour than asked for: the agent relocates, learns nothing from it and counts
 the step). Central answers each step on its own (one request a round), so a robot refused for
 a cell a robot stands in **waits** for it (:func:`note_waits`) and, with no request of its own
-that round, pushes the robot standing there when that one asks for the waiter's cell. The grid executor
-pushes (in-process and central's); the physical executor, which never lets a robot follow,
-keeps the reservations only. Pure code: no I/O, no clock.
+that round, pushes the robot standing there when that one asks for the waiter's cell. The grid
+executor pushes (in-process and central's); the physical executor, which never lets a robot
+follow, keeps the reservations only. Pure code: no I/O, no clock.
 """
 
 from __future__ import annotations

@@ -25,6 +25,7 @@ from typing import Any
 import zenoh
 
 from bench.machine import describe
+from bench.step_rtt import summary
 from fleet.wire.session import (
     client_config,
     free_port,
@@ -81,8 +82,9 @@ def _measure(endpoint: str, samples: int, pubsub: bool) -> tuple[float, float]:
 
 
 def _quantiles(times: list[float]) -> tuple[float, float]:
-    kept = sorted(times[len(times) // 10:])
-    return kept[len(kept) // 2] * 1e6, kept[int(len(kept) * 0.99)] * 1e6
+    """Median and p99 in µs, the first tenth dropped, as :func:`bench.step_rtt.summary`."""
+    st = summary(times)
+    return st["median_ms"] * 1e3, st["p99_ms"] * 1e3
 
 
 def _measure_pubsub(s: Any, samples: int) -> tuple[float, float]:

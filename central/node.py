@@ -41,17 +41,17 @@ class _Published:
     """A step request put on the direct step link, in the shape of a query (DESIGN §8 "The direct
     step link"): its reply is put on the sender's reply key; there is nothing to drop."""
 
-    __slots__ = ("key_expr", "payload", "_pubs")
+    __slots__ = ("key_expr", "payload", "_pub")
 
     def __init__(self, sample: Any, pubs: list[Any]) -> None:
         self.key_expr = sample.key_expr
         self.payload = sample.payload
-        self._pubs = pubs
+        k = m.agent_of_key(str(self.key_expr))  # checked against the message before any reply
+        self._pub = pubs[k] if k is not None and 0 <= k < len(pubs) else None
 
     def reply(self, key: Any, data: bytes) -> None:
-        k = m.agent_of_key(str(self.key_expr))  # checked against the message before any reply
-        if k is not None and k < len(self._pubs):
-            self._pubs[k].put(data)
+        if self._pub is not None:
+            self._pub.put(data)
 
     def drop(self) -> None:
         pass
@@ -77,7 +77,7 @@ class CentralNode:
         self._step_guarded = self._guard(self._on_step)
         f = fleet
         self._decls = [
-            session.declare_queryable(m.key_step(f), self._guard(self._on_step)),
+            session.declare_queryable(m.key_step(f), self._step_guarded),
             session.declare_queryable(m.key_hello(f), self._guard(self._on_hello)),
             session.declare_queryable(m.key_leave(f), self._guard(self._on_leave)),
             session.declare_queryable(m.key_status(f), self._guard(self._on_status)),
@@ -87,7 +87,7 @@ class CentralNode:
         ]
         if direct is not None:  # the direct step link: the same three queries, one hop less,
             self._decls += [  # and the step also as pub/sub (DESIGN §8 "The direct step link")
-                direct.declare_queryable(m.key_step(f), self._guard(self._on_step)),
+                direct.declare_queryable(m.key_step(f), self._step_guarded),
                 direct.declare_queryable(m.key_hello(f), self._guard(self._on_hello)),
                 direct.declare_queryable(m.key_leave(f), self._guard(self._on_leave)),
             ]

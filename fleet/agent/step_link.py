@@ -176,10 +176,8 @@ class StepLink:
         for reply in replies:
             answered = answered or reply.ok is not None
             yield reply
-        if direct and not answered:  # the retry goes through the router
-            self._up = False
-            self._next_check = time.monotonic() + CHECK_S
-            self.counters["step_direct_fallbacks"] += 1
+        if direct and not answered:
+            self._fall_back()
 
     def _publish(self, wires: _Wires, payload: bytes, timeout: float) -> Iterator[Any]:
         """The step as pub/sub: put the request, then the replies received (the ones left over
@@ -198,7 +196,12 @@ class StepLink:
         spin_end = min(deadline, start + self.spin_s)
         while (sample := self._await(wires, spin_end, deadline)) is not None:
             yield _Reply(sample)
-        self._up = False  # the retry goes through the router
+        self._fall_back()
+
+    def _fall_back(self) -> None:
+        """A step on the direct session went unanswered: the retry, and every step until the
+        next look at the session, goes through the router."""
+        self._up = False
         self._next_check = time.monotonic() + CHECK_S
         self.counters["step_direct_fallbacks"] += 1
 

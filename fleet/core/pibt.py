@@ -123,7 +123,7 @@ def note_waits(traffic: Traffic, requests: Sequence[Step], verdicts: Mapping[int
                positions: Mapping[int, Cell]) -> None:
     """Remember, per requesting robot, the cell a robot stands in that its request was refused
     for (it waits to enter it, a pusher when the robot in it asks to move); any other verdict
-    forgets it."""
+    forgets it (and :meth:`Traffic.sync` forgets a robot off the floor)."""
     standing = set(positions.values())
     for r in requests:
         v = verdicts.get(r.agent)
@@ -131,8 +131,6 @@ def note_waits(traffic: Traffic, requests: Sequence[Step], verdicts: Mapping[int
             traffic.waiting[r.agent] = r.target
         else:
             traffic.waiting.pop(r.agent, None)
-    for agent in [a for a in traffic.waiting if a not in positions]:
-        del traffic.waiting[agent]
 
 
 class PushRound:

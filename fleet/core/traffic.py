@@ -126,8 +126,7 @@ class Segment:
     """A maximal chain of free cells with at most two free 4-neighbours.
 
     ``cells`` run from end 0 to end 1. A closed loop (a ring of such cells with no junction) has
-    no ends: nothing can enter it.
-    """
+    no ends: nothing can enter it."""
 
     index: int
     cells: tuple[Cell, ...]
@@ -338,6 +337,7 @@ class Traffic:
             self._forget_wait(agent)
         self.make_way &= set(positions)
         self.homeward &= set(positions)
+        self.waiting = {a: c for a, c in self.waiting.items() if a in positions}
         self.age = {a: self.age.get(a, 0) + 1 for a in positions}
         for agent, cell in positions.items():
             cell = (int(cell[0]), int(cell[1]))
